@@ -1,0 +1,286 @@
+"""Action / NLA helpers that work on both action data models.
+
+Blender 4.4+ uses slotted ("layered") actions: F-curves live in
+``action.layers[*].strips[*].channelbags[*]`` and whoever uses an action
+(``AnimData``, ``NlaStrip``) must also point at one of its slots, otherwise
+nothing is evaluated. Blender 4.2/4.3 (and 3.x) only have ``action.fcurves``.
+Everything here feature-checks with ``hasattr`` instead of comparing versions.
+Blender 4.4/4.5 still expose ``action.fcurves`` as a compatibility proxy for
+the first slot only, so the slotted path must be tested first.
+
+Syntax is kept to Python 3.10 so the module still imports on Blender 3.4.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from typing import Iterator, List, Optional, Tuple
+
+import bpy
+import numpy as np
+
+__all__ = [
+    "Channel",
+    "new_baked_action",
+    "action_slot_for",
+    "iter_fcurves",
+    "action_fingerprint",
+    "add_strip",
+    "push_active_action_down",
+    "restore_active_action",
+]
+
+
+@dataclass
+class Channel:
+    """One F-curve to bake: ``values[i]`` is the value at ``frames[i]``."""
+
+    data_path: str
+    index: int
+    group: str
+    values: np.ndarray
+
+
+def _is_slotted(action: bpy.types.Action) -> bool:
+    return hasattr(action, "slots") and hasattr(action, "layers")
+
+
+def _linear_enum_value() -> int:
+    # foreach_set on an enum wants the integer value, look it up rather than
+    # hard-coding it.
+    prop = bpy.types.Keyframe.bl_rna.properties["interpolation"]
+    return prop.enum_items["LINEAR"].value
+
+
+# --------------------------------------------------------------------------
+# Slots
+
+
+def _slot_matches_id_type(slot, obj: bpy.types.ID) -> bool:
+    # 'UNSPECIFIED' slots (e.g. created through the 4.4 legacy fcurves proxy)
+    # get their id type fixed on first assignment, so they are compatible.
+    return slot.target_id_type in (obj.id_type, "UNSPECIFIED")
+
+
+def action_slot_for(action: bpy.types.Action, obj: bpy.types.ID):
+    """Return the slot of ``action`` that animates ``obj``, or None.
+
+    Lookup order: the slot ``obj`` currently uses for this action, a slot
+    named after ``obj``, then the only id-compatible slot if there is exactly
+    one (actions made for another object or by importers, whose keys live in
+    that slot: a freshly created slot would be empty). Always None on legacy
+    Blender, and None if the choice is ambiguous.
+    """
+    if not _is_slotted(action):
+        return None
+    ad = obj.animation_data
+    if ad is not None and ad.action == action and ad.action_slot is not None:
+        return ad.action_slot
+    compatible = [s for s in action.slots if _slot_matches_id_type(s, obj)]
+    for slot in compatible:
+        if slot.name_display == obj.name:
+            return slot
+    if len(compatible) == 1:
+        return compatible[0]
+    return None
+
+
+def _ensure_pose(obj: bpy.types.ID) -> None:
+    """Work around a segfault on slotted Blender (seen on 5.0.1).
+
+    Unassigning a slot that loses its last user (e.g. ``ad.action = None``,
+    or re-pointing ``strip.action_slot``) walks all of the ID's action users,
+    including pose-bone Action constraints, and dereferences ``ob->pose``
+    unchecked. A never-evaluated armature has no pose yet, so build it first.
+    """
+    if getattr(obj, "type", None) != "ARMATURE" or obj.pose is not None:
+        return
+    bpy.context.view_layer.update()
+    if obj.pose is None:
+        raise RuntimeError(
+            "armature %r has no pose (not in the active view layer?); "
+            "assigning an action slot would crash Blender" % obj.name
+        )
+
+
+def _ensure_slot(action: bpy.types.Action, obj: bpy.types.ID):
+    slot = action_slot_for(action, obj)
+    if slot is None:
+        slot = action.slots.new(id_type=obj.id_type, name=obj.name)
+    return slot
+
+
+# --------------------------------------------------------------------------
+# F-curves
+
+
+def _iter_fcurves_with_slot(
+    action: bpy.types.Action,
+) -> Iterator[Tuple[str, bpy.types.FCurve]]:
+    """Yield ``(slot identifier or '', fcurve)`` for every F-curve."""
+    if _is_slotted(action):
+        for layer in action.layers:
+            for strip in layer.strips:
+                for bag in getattr(strip, "channelbags", ()):
+                    ident = bag.slot.identifier if bag.slot is not None else ""
+                    for fc in bag.fcurves:
+                        yield ident, fc
+    else:
+        for fc in action.fcurves:
+            yield "", fc
+
+
+def iter_fcurves(action: bpy.types.Action) -> List[bpy.types.FCurve]:
+    """All F-curves of ``action``, across every layer/strip/channelbag."""
+    return [fc for _, fc in _iter_fcurves_with_slot(action)]
+
+
+def _fcurve_container(action: bpy.types.Action, obj: bpy.types.ID):
+    """Return ``(fcurves collection, groups collection)`` to write into."""
+    if not _is_slotted(action):
+        return action.fcurves, action.groups
+    slot = _ensure_slot(action, obj)
+    layer = action.layers[0] if action.layers else action.layers.new("Layer")
+    strip = layer.strips[0] if layer.strips else layer.strips.new(type="KEYFRAME")
+    bag = strip.channelbag(slot) or strip.channelbags.new(slot)
+    return bag.fcurves, bag.groups
+
+
+def new_baked_action(
+    obj: bpy.types.ID,
+    name: str,
+    frames: np.ndarray,
+    channels: List[Channel],
+) -> bpy.types.Action:
+    """Create a new action holding ``channels`` sampled at ``frames``.
+
+    Keys are written in bulk with LINEAR interpolation. The action is NOT
+    assigned to ``obj`` (callers put it on an NLA strip via ``add_strip``).
+    """
+    frames = np.asarray(frames, dtype=np.float64).ravel()
+    n = len(frames)
+    action = bpy.data.actions.new(name)  # Blender suffixes clashing names
+    action.use_fake_user = False
+    if hasattr(action, "id_root"):
+        action.id_root = obj.id_type
+
+    fcurves, groups = _fcurve_container(action, obj)
+    interp = np.full(n, _linear_enum_value(), dtype=np.int32)
+    co = np.empty(2 * n, dtype=np.float32)
+    co[0::2] = frames
+
+    for ch in channels:
+        values = np.asarray(ch.values, dtype=np.float64).ravel()
+        if len(values) != n:
+            raise ValueError(
+                "channel %s[%d] has %d values for %d frames"
+                % (ch.data_path, ch.index, len(values), n)
+            )
+        fc = fcurves.new(ch.data_path, index=ch.index)
+        if ch.group:
+            # groups.new() on both models; setting fc.group avoids the
+            # differently named group kwarg of fcurves.new().
+            grp = groups.get(ch.group) or groups.new(ch.group)
+            fc.group = grp
+        fc.keyframe_points.add(n)
+        co[1::2] = values
+        fc.keyframe_points.foreach_set("co", co)
+        fc.keyframe_points.foreach_set("interpolation", interp)
+        fc.update()
+    return action
+
+
+def action_fingerprint(action: bpy.types.Action) -> str:
+    """sha256 over all keyframe data, independent of F-curve order."""
+    h = hashlib.sha256()
+    entries = sorted(
+        _iter_fcurves_with_slot(action),
+        key=lambda e: (e[0], e[1].data_path, e[1].array_index),
+    )
+    for ident, fc in entries:
+        kps = fc.keyframe_points
+        n = len(kps)
+        h.update(("%s|%s|%d|%d|%s\n" % (
+            ident, fc.data_path, fc.array_index, n, fc.extrapolation,
+        )).encode())
+        for attr in ("co", "handle_left", "handle_right"):
+            buf = np.empty(2 * n, dtype=np.float32)
+            kps.foreach_get(attr, buf)
+            h.update(buf.tobytes())
+        buf = np.empty(n, dtype=np.int32)
+        kps.foreach_get("interpolation", buf)
+        h.update(buf.tobytes())
+    return h.hexdigest()
+
+
+# --------------------------------------------------------------------------
+# NLA
+
+
+def add_strip(
+    track: bpy.types.NlaTrack,
+    action: bpy.types.Action,
+    obj: bpy.types.ID,
+    start: int,
+    name: str,
+) -> bpy.types.NlaStrip:
+    """Put ``action`` on ``track`` at ``start``, bound to ``obj``'s slot.
+
+    On 4.4+ a strip without a slot evaluates to nothing, and Blender's own
+    pick in ``strips.new`` is not guaranteed to be the slot we want, so the
+    slot is always set explicitly (created if the action has none for obj).
+    """
+    if _is_slotted(action):
+        _ensure_pose(obj)
+    strip = track.strips.new(name, int(start), action)
+    if _is_slotted(action):
+        slot = _ensure_slot(action, obj)
+        if strip.action_slot != slot:
+            strip.action_slot = slot
+    return strip
+
+
+def push_active_action_down(
+    obj: bpy.types.ID, track_name: str
+) -> Optional[bpy.types.NlaTrack]:
+    """Move ``obj``'s active action onto a new NLA track; return the track.
+
+    The track is added above existing tracks (the only place the API can
+    insert without a ``prev`` track, and where the active action was being
+    evaluated anyway), so later baked tracks go above it. The action data
+    is untouched; the strip keeps it referenced. Returns None if there is
+    no active action.
+    """
+    ad = obj.animation_data
+    if ad is None or ad.action is None:
+        return None
+    if ad.use_tweak_mode:
+        # In tweak mode ad.action is a strip's action, not a free one.
+        raise RuntimeError("cannot push down while the NLA is in tweak mode")
+    action = ad.action
+    track = ad.nla_tracks.new()
+    track.name = track_name
+    # action_slot_for() prefers ad.action_slot, so read it before clearing.
+    strip = add_strip(track, action, obj, int(action.frame_range[0]), action.name)
+    strip.blend_type = ad.action_blend_type
+    strip.extrapolation = ad.action_extrapolation
+    ad.action = None  # add_strip() already ensured the pose exists
+    return track
+
+
+def restore_active_action(obj: bpy.types.ID, track: bpy.types.NlaTrack) -> None:
+    """Undo ``push_active_action_down``: reactivate the action, drop track."""
+    if len(track.strips) != 1:
+        raise ValueError("track %r must hold exactly one strip" % track.name)
+    strip = track.strips[0]
+    ad = obj.animation_data or obj.animation_data_create()
+    if _is_slotted(strip.action):
+        _ensure_pose(obj)
+    # Assign before removing the track so the action never drops to 0 users.
+    ad.action = strip.action
+    if hasattr(ad, "action_slot") and strip.action_slot is not None:
+        ad.action_slot = strip.action_slot
+    ad.action_blend_type = strip.blend_type
+    ad.action_extrapolation = strip.extrapolation
+    ad.nla_tracks.remove(track)
