@@ -1,0 +1,1 @@
+"""Blender-side glue: properties, rig sampling, baking and the CLI command."""

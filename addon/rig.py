@@ -1,0 +1,192 @@
+"""Armature -> plain arrays: the skeleton and its evaluated (NLA-aware) motion."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..sim.body_parts import parse_name
+from ..sim.errors import InvalidRange, InvalidReference, InvalidSkeleton
+from ..sim.skeleton import Skeleton
+
+STATIC_TOLERANCE = 1e-5
+
+
+@dataclass
+class RigSamples:
+    """Everything the simulation and the bake need, with no bpy objects inside."""
+
+    object_name: str
+    bone_names: tuple[str, ...]        # every bone of the armature, parents first
+    bone_parents: np.ndarray           # (nb,) index into bone_names, -1 at roots
+    rest_local: np.ndarray             # (nb, 4, 4) bone.matrix_local (armature space)
+    rotation_modes: tuple[str, ...]
+    frames: np.ndarray                 # (F,) sampled scene frames
+    fps: float
+    object_matrices: np.ndarray        # (F, 4, 4) armature world matrix per frame
+    pose_matrices: np.ndarray          # (F, nb, 4, 4) pose_bone.matrix (armature space)
+    sim_bones: np.ndarray              # (n,) indices of simulated bones, parents first
+    skeleton: Skeleton                 # simulated bones, rest pose in world metres
+    world_rot: np.ndarray              # (F, n, 3, 3) simulated bones' world frames
+    world_heads: np.ndarray            # (F, n, 3)
+    frame_start: int
+    frame_end: int
+    scale: float                       # uniform object scale
+
+
+def _matrices(collection, prop: str, count: int) -> np.ndarray:
+    buf = np.empty(count * 16, dtype=np.float64)
+    collection.foreach_get(prop, buf)
+    return buf.reshape(count, 4, 4).transpose(0, 2, 1)  # Blender gives column-major
+
+
+def check_armature(obj) -> None:
+    if obj is None:
+        raise InvalidSkeleton("no active object: select the armature that carries the motion capture")
+    if obj.type != 'ARMATURE':
+        raise InvalidSkeleton(f"'{obj.name}' is a {obj.type.lower()}, not an armature: select the armature "
+                              "that carries the motion capture")
+    scale = np.array(obj.matrix_world.to_scale())
+    if np.any(scale <= 0) or np.ptp(scale) > 1e-4 * np.max(np.abs(scale)):
+        raise InvalidSkeleton(
+            f"'{obj.name}' has non-uniform or negative scale {tuple(round(s, 4) for s in scale)}; a physics body "
+            "cannot be stretched. Apply the scale (Ctrl+A > Scale) or make it uniform")
+
+
+def animation_range(obj) -> tuple[float, float]:
+    """Frames the armature's animation covers: its action and NLA strips."""
+    ad = obj.animation_data
+    spans = []
+    if ad is not None:
+        if ad.action is not None and _has_keys(ad.action):
+            spans.append(tuple(ad.action.frame_range))
+        for track in ad.nla_tracks:
+            if track.mute:
+                continue
+            for strip in track.strips:
+                if strip.action is not None and not strip.mute:
+                    spans.append((strip.frame_start, strip.frame_end))
+    if not spans:
+        raise InvalidReference(f"'{obj.name}' has no animation: import or key a motion first "
+                               "(an active action or NLA strips)")
+    return min(s[0] for s in spans), max(s[1] for s in spans)
+
+
+def _has_keys(action) -> bool:
+    from .action_io import iter_fcurves
+    return any(len(fc.keyframe_points) for fc in iter_fcurves(action))
+
+
+def check_range(obj, frame_start: int, frame_end: int) -> None:
+    if frame_end <= frame_start:
+        raise InvalidRange(f"the range {frame_start}-{frame_end} is empty: the end frame must come after the start")
+    lo, hi = animation_range(obj)
+    if frame_start < np.floor(lo) or frame_end > np.ceil(hi):
+        raise InvalidRange(f"the range {frame_start}-{frame_end} lies outside the animation of '{obj.name}', "
+                           f"which covers frames {lo:g}-{hi:g}; pick a range inside it")
+
+
+def _order(bones) -> tuple[list, list[int]]:
+    """Bones parents-first, and each bone's parent index in that order."""
+    ordered = []
+    seen = set()
+    def visit(b):
+        if b.name in seen:
+            return
+        if b.parent is not None:
+            visit(b.parent)
+        seen.add(b.name)
+        ordered.append(b)
+    for b in bones:
+        visit(b)
+    index = {b.name: i for i, b in enumerate(ordered)}
+    return ordered, [index[b.parent.name] if b.parent is not None else -1 for b in ordered]
+
+
+def sample_rig(scene, obj, frame_start: int, frame_end: int) -> RigSamples:
+    """Validate and read the armature; the scene's current frame is restored."""
+    check_armature(obj)
+    check_range(obj, frame_start, frame_end)
+    lo, hi = animation_range(obj)
+    bones, parents = _order(obj.data.bones)
+    names = tuple(b.name for b in bones)
+    nb = len(bones)
+    pose_bones = [obj.pose.bones[n] for n in names]
+    rest_local = np.array([np.array(b.matrix_local) for b in bones])
+
+    # Only the range itself: a frame beyond it may belong to another take (CMU's T-pose frame 1).
+    frames = np.arange(int(frame_start), int(frame_end) + 1)
+    F = len(frames)
+    pose = np.empty((F, nb, 4, 4))
+    objm = np.empty((F, 4, 4))
+    current = scene.frame_current, scene.frame_subframe
+    buf = np.empty(len(obj.pose.bones) * 16)
+    order = np.array([list(obj.pose.bones).index(pb) for pb in pose_bones])
+    try:
+        for i, f in enumerate(frames):
+            scene.frame_set(int(f))
+            objm[i] = np.array(obj.matrix_world)
+            obj.pose.bones.foreach_get("matrix", buf)
+            pose[i] = buf.reshape(-1, 4, 4).transpose(0, 2, 1)[order]
+    finally:
+        scene.frame_set(current[0], subframe=current[1])
+    if not np.all(np.isfinite(pose)):
+        raise InvalidReference(f"the animation of '{obj.name}' evaluates to non-finite bone matrices")
+
+    scale = float(np.cbrt(abs(np.linalg.det(objm[0][:3, :3]))))
+    sim = _simulated_bones(bones, parents, pose)
+    keep = np.array(sim)
+    rest_world = np.einsum("ij,njk->nik", objm[0], rest_local[keep])
+    world = np.einsum("fij,fnjk->fnik", objm, pose[:, keep])
+    full = Skeleton(
+        names=names, parents=np.array(parents), heads=np.zeros((nb, 3)), tails=np.zeros((nb, 3)),
+        rest_rotations=np.repeat(np.eye(3)[None], nb, axis=0))
+    sub = full.subset(list(keep))
+    tails_local = np.array([[0.0, b.length, 0.0, 1.0] for b in bones])[keep]
+    skeleton = Skeleton(
+        names=sub.names, parents=sub.parents,
+        heads=rest_world[:, :3, 3],
+        tails=np.einsum("nij,nj->ni", rest_world, tails_local)[:, :3],
+        rest_rotations=rest_world[:, :3, :3] / scale,
+    )
+    return RigSamples(
+        object_name=obj.name, bone_names=names, bone_parents=np.array(parents), rest_local=rest_local,
+        rotation_modes=tuple(pb.rotation_mode for pb in pose_bones), frames=frames.astype(float),
+        fps=scene.render.fps / scene.render.fps_base, object_matrices=objm, pose_matrices=pose,
+        sim_bones=keep, skeleton=skeleton, world_rot=world[:, :, :3, :3] / scale,
+        world_heads=world[:, :, :3, 3], frame_start=int(frame_start), frame_end=int(frame_end), scale=scale,
+    )
+
+
+def _simulated_bones(bones, parents: list[int], pose: np.ndarray) -> list[int]:
+    """Deform bones under the figure's root, skipping static container roots (a BVH ``joint_Root``)."""
+    deform = [i for i, b in enumerate(bones) if b.use_deform]
+    if not deform:
+        raise InvalidSkeleton("the armature has no deform bones; tick Deform on the bones of the body")
+    dset = set(deform)
+
+    def deform_parent(i: int) -> int:
+        p = parents[i]
+        while p >= 0 and p not in dset:
+            p = parents[p]
+        return p
+    dparent = {i: deform_parent(i) for i in deform}
+    children = {i: [c for c in deform if dparent[c] == i] for i in deform}
+
+    def size(i: int) -> int:
+        return 1 + sum(size(c) for c in children[i])
+    roots = [i for i in deform if dparent[i] < 0]
+    root = max(roots, key=size)
+    while len(children[root]) == 1 and parse_name(bones[root].name)[0] != "pelvis":
+        static = np.ptp(pose[:, root, :3, :], axis=0).max() < STATIC_TOLERANCE
+        named_root = parse_name(bones[children[root][0]].name)[0] == "pelvis"
+        if not (static or named_root):
+            break
+        root = children[root][0]
+    keep = []
+    stack = [root]
+    while stack:
+        i = stack.pop()
+        keep.append(i)
+        stack.extend(children[i])
+    return sorted(keep)

@@ -1,0 +1,1 @@
+"""Operators: thin wrappers over addon/ functions."""

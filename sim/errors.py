@@ -1,0 +1,49 @@
+"""Domain errors. Each message says what was wrong and what would be valid."""
+from __future__ import annotations
+
+from typing import Iterable
+
+
+class StuntDoubleError(Exception):
+    """Base of every error the simulation core raises on purpose."""
+
+
+class InvalidSkeleton(StuntDoubleError):
+    """The armature cannot become a humanoid (scale, bone lengths, no root)."""
+
+
+class InvalidReference(StuntDoubleError):
+    """The captured motion cannot be tracked (empty, non-finite, wrong shape)."""
+
+
+class InvalidRange(StuntDoubleError):
+    """The frame range is empty or outside the animation."""
+
+
+class InvalidSetting(StuntDoubleError):
+    """A setting has a value outside its valid set or range."""
+
+    @classmethod
+    def choice(cls, name: str, value: object, valid: Iterable[str]) -> "InvalidSetting":
+        names = ", ".join(repr(v) for v in valid)
+        return cls(f"{name}={value!r} is not valid; choose one of {names}")
+
+    @classmethod
+    def bounds(cls, name: str, value: float, low: float, high: float) -> "InvalidSetting":
+        return cls(f"{name}={value!r} is out of range; it must lie in [{low}, {high}]")
+
+
+class SimulationDiverged(StuntDoubleError):
+    """The physics blew up (NaN or runaway velocity) at a known frame."""
+
+    def __init__(self, frame: float, reason: str) -> None:
+        self.frame = frame
+        self.reason = reason
+        super().__init__(
+            f"simulation diverged at frame {frame:g} ({reason}); nothing was baked. "
+            "Lower the joint or root stiffness, raise the damping, or shorten the range"
+        )
+
+
+class SimulationCancelled(StuntDoubleError):
+    """The user cancelled a running simulation."""

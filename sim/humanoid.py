@@ -1,0 +1,398 @@
+"""A MuJoCo humanoid built from a skeleton with ``mujoco.MjSpec``.
+
+Every bone becomes a body whose frame is the bone's rest frame (origin at the
+head, +Y towards the tail), so a ball joint's quaternion is exactly the
+bone's rotation relative to its rest pose. The root bone gets a free joint
+and a 6-axis "virtual actuator": position actuators whose site transmission
+is measured against a mocap body that carries the captured root pose.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from . import anthropometry as anth
+from . import quat
+from .body_parts import BonePart, recognise
+from .errors import InvalidSkeleton
+from .skeleton import Skeleton
+
+ROOT_TARGET = "stunt_double_root_target"
+FLOOR = "floor"
+
+# Collision bits: bodies touch the world (bit 0 of conaffinity) but not each other.
+BODY_CONTYPE, BODY_CONAFFINITY = 1, 0
+WORLD_CONTYPE, WORLD_CONAFFINITY = 0, 1
+
+
+@dataclass
+class Humanoid:
+    spec: mujoco.MjSpec
+    model: mujoco.MjModel
+    skeleton: Skeleton
+    parts: list[BonePart]
+    body_ids: np.ndarray          # (n,) MuJoCo body of each bone
+    joint_zero: np.ndarray        # (n-1, 4) rest-relative rotation at which each ball joint reads identity
+    joint_ids: np.ndarray         # (n-1,) ball joint of bones 1..n-1
+    joint_qpos: np.ndarray        # (n-1, 4) qpos indices of each ball joint
+    joint_dofs: np.ndarray        # (n-1, 3) dof indices of each ball joint
+    root_qpos: np.ndarray         # (7,)
+    root_dofs: np.ndarray         # (6,)
+    root_actuators: np.ndarray    # (6,) x, y, z, rx, ry, rz
+    mocap_id: int
+    masses: np.ndarray            # (n,) kg
+    torque_limits: np.ndarray     # (n-1,) N*m
+    foot_geoms: np.ndarray
+    floor_geom: int
+    floor_height: float
+    figure_height: float
+    substeps: int
+    control_dt: float
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def total_mass(self) -> float:
+        return float(self.masses.sum())
+
+    def to_xml(self) -> str:
+        return self.spec.to_xml()
+
+
+def figure_height(skeleton: Skeleton, world_heads: np.ndarray) -> float:
+    """Largest extent of the captured pose along any world axis, over the clip.
+
+    The rest pose can be anything (Bandai's lies along X), so it is measured
+    on the capture; upright frames give the standing height.
+    """
+    return float(np.max(np.ptp(world_heads, axis=1)))
+
+
+def build_humanoid(skeleton: Skeleton, world_rot: np.ndarray, world_heads: np.ndarray,
+                   joint_quats: np.ndarray, root_qpos: np.ndarray, *, body_mass: float = 70.0,
+                   control_dt: float = 0.01, substeps: int = 4, friction: float = 1.0) -> Humanoid:
+    """Build the model.
+
+    ``world_rot`` (F, n, 3, 3) and ``world_heads`` (F, n, 3) are the captured
+    bone frames; ``joint_quats`` (K, n-1, 4) and ``root_qpos`` (K, 7) the
+    reference at control rate. The capture decides the foot soles, the joint
+    ranges (never tighter than what the performer did) and the floor height.
+    """
+    n = len(skeleton)
+    if n < 2:
+        raise InvalidSkeleton("a humanoid needs at least two simulated bones below its root")
+    height = figure_height(skeleton, world_heads) + anth.HEAD_TOP
+    scale = height / anth.REFERENCE_HEIGHT
+    parts = recognise(skeleton.names, skeleton.parents, world_heads[0])
+
+    spec = mujoco.MjSpec()
+    spec.modelname = "stunt_double"
+    spec.compiler.degree = False
+    spec.option.timestep = control_dt / substeps
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    spec.visual.global_.offwidth = 1280
+    spec.visual.global_.offheight = 720
+
+    rest = skeleton.rest_rotations
+    geoms_per_bone = [_bone_geoms(i, skeleton, parts, scale, world_rot, world_heads) for i in range(n)]
+    masses = _distribute_mass(parts, geoms_per_bone, body_mass)
+    # Joint zero = the capture's mean pose, so the anatomical cone limits sit
+    # around a natural pose whatever the rig's rest pose is (Bandai's lies flat).
+    center = _mean_quats(joint_quats)
+    joint_quats = quat.mul(quat.conj(center)[None], joint_quats)
+    observed = np.degrees(quat.angle_between(np.broadcast_to([1.0, 0, 0, 0], joint_quats.shape), joint_quats))
+    observed_max = observed.max(axis=0) if len(observed) else np.zeros(n - 1)
+    mass_scale = body_mass / anth.REFERENCE_MASS
+
+    bodies: list = []
+    torque_limits = np.zeros(n - 1)
+    foot_geom_names: list[str] = []
+    for i in range(n):
+        p = int(skeleton.parents[i])
+        if p < 0:
+            pos, rot = skeleton.heads[i], rest[i]
+            parent_body = spec.worldbody
+        else:
+            pos = rest[p].T @ (skeleton.heads[i] - skeleton.heads[p])
+            rot = rest[p].T @ rest[i] @ quat.to_matrix(center[i - 1])
+            parent_body = bodies[p]
+        body = parent_body.add_body(name=_body_name(skeleton.names[i]), pos=pos, quat=quat.from_matrix(rot))
+        bodies.append(body)
+        part = parts[i]
+        seg = anth.SEGMENTS[part.segment]
+        if p < 0:
+            body.add_freejoint(name="root")
+            body.add_site(name="root_site")
+        else:
+            limit = min(175.0, max(seg.range_deg, observed_max[i - 1] + 10.0))
+            body.add_joint(name=_body_name(skeleton.names[i]), type=mujoco.mjtJoint.mjJNT_BALL,
+                           limited=mujoco.mjtLimited.mjLIMITED_TRUE, range=[0.0, np.radians(limit)],
+                           armature=0.002 * mass_scale)
+            torque_limits[i - 1] = seg.torque_limit * mass_scale
+        shapes = geoms_per_bone[i]
+        volumes = np.array([s.volume for s in shapes])
+        for k, shape in enumerate(shapes):
+            name = f"{_body_name(skeleton.names[i])}_geom{k}"
+            g = body.add_geom(name=name, type=shape.kind, size=shape.size, pos=shape.pos, quat=shape.quat,
+                              mass=masses[i] * volumes[k] / volumes.sum(),
+                              contype=BODY_CONTYPE, conaffinity=BODY_CONAFFINITY, friction=[friction, 0.005, 0.0001])
+            if shape.kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
+                g.fromto = shape.fromto
+            if part.segment in ("foot", "toe"):
+                foot_geom_names.append(name)
+            g.rgba = _part_colour(part)
+
+    target = spec.worldbody.add_body(name=ROOT_TARGET, mocap=True, pos=skeleton.heads[0],
+                                     quat=quat.from_matrix(rest[0]))
+    target.add_site(name="root_target_site", size=[0.02, 0, 0], rgba=[1, 0.5, 0, 0.5])
+    for axis, label in enumerate(("x", "y", "z", "rx", "ry", "rz")):
+        gear = [0.0] * 6
+        gear[axis] = 1.0
+        act = spec.add_actuator(name=f"root_{label}", trntype=mujoco.mjtTrn.mjTRN_SITE,
+                                target="root_site", refsite="root_target_site", gear=gear)
+        act.set_to_position(kp=1.0, kv=0.0)
+        limit = (4.0 * 9.81 * body_mass) if axis < 3 else (600.0 * mass_scale)
+        act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        act.forcerange = [-limit, limit]
+
+    floor = spec.worldbody.add_geom(name=FLOOR, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05],
+                                    contype=WORLD_CONTYPE, conaffinity=WORLD_CONAFFINITY,
+                                    friction=[friction, 0.005, 0.0001], rgba=[0.5, 0.55, 0.6, 1])
+    spec.worldbody.add_light(pos=[0, 0, 6], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
+    model = spec.compile()
+
+    floor_z = _floor_height(model, root_qpos, joint_quats, [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, g)
+                                                           for g in foot_geom_names])
+    floor.pos = [float(skeleton.heads[0][0]), float(skeleton.heads[0][1]), floor_z]
+    model = spec.compile()
+
+    body_ids = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, _body_name(nm)) for nm in skeleton.names])
+    joint_ids = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, _body_name(nm))
+                          for nm in skeleton.names[1:]], dtype=int)
+    qadr = model.jnt_qposadr[joint_ids]
+    dadr = model.jnt_dofadr[joint_ids]
+    root_joint = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "root")
+    r_q, r_d = model.jnt_qposadr[root_joint], model.jnt_dofadr[root_joint]
+    return Humanoid(
+        spec=spec, model=model, skeleton=skeleton, parts=parts, body_ids=body_ids, joint_zero=center, joint_ids=joint_ids,
+        joint_qpos=qadr[:, None] + np.arange(4), joint_dofs=dadr[:, None] + np.arange(3),
+        root_qpos=r_q + np.arange(7), root_dofs=r_d + np.arange(6),
+        root_actuators=np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, f"root_{a}")
+                                 for a in ("x", "y", "z", "rx", "ry", "rz")]),
+        mocap_id=int(model.body_mocapid[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, ROOT_TARGET)]),
+        masses=np.array([model.body_mass[b] for b in body_ids]), torque_limits=torque_limits,
+        foot_geoms=np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in foot_geom_names], dtype=int),
+        floor_geom=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, FLOOR), floor_height=floor_z,
+        figure_height=height, substeps=substeps, control_dt=control_dt,
+    )
+
+
+def _mean_quats(q: np.ndarray) -> np.ndarray:
+    """Per-joint mean rotation of a (K, J, 4) track, sign-aligned to the first sample."""
+    aligned = np.where((np.sum(q * q[:1], axis=-1) < 0)[..., None], -q, q)
+    return quat.normalize(aligned.mean(axis=0))
+
+
+def joint_qpos_from_rest_relative(h: "Humanoid", q_rest_relative: np.ndarray) -> np.ndarray:
+    """Ball-joint quaternions from rotations relative to the rest pose."""
+    return quat.mul(quat.conj(h.joint_zero), q_rest_relative)
+
+
+def _body_name(bone: str) -> str:
+    return "b_" + bone
+
+
+@dataclass
+class _Shape:
+    kind: int
+    size: list
+    pos: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    quat: list = field(default_factory=lambda: [1.0, 0.0, 0.0, 0.0])
+    fromto: list = field(default_factory=lambda: [0.0] * 6)
+    volume: float = 0.0
+
+
+def _capsule(a: np.ndarray, b: np.ndarray, r: float) -> _Shape:
+    length = float(np.linalg.norm(b - a))
+    if length < 0.5 * r:
+        return _sphere((a + b) / 2, r)
+    vol = np.pi * r * r * length + 4.0 / 3.0 * np.pi * r ** 3
+    return _Shape(mujoco.mjtGeom.mjGEOM_CAPSULE, [r, 0.0, 0.0], fromto=[*map(float, a), *map(float, b)], volume=vol)
+
+
+def _sphere(c: np.ndarray, r: float) -> _Shape:
+    return _Shape(mujoco.mjtGeom.mjGEOM_SPHERE, [r, 0.0, 0.0], pos=[*map(float, c)], volume=4.0 / 3.0 * np.pi * r ** 3)
+
+
+def _box(center: np.ndarray, half: np.ndarray, axes: np.ndarray) -> _Shape:
+    return _Shape(mujoco.mjtGeom.mjGEOM_BOX, [*map(float, half)], pos=[*map(float, center)],
+                  quat=[*map(float, quat.from_matrix(axes))], volume=float(8.0 * np.prod(half)))
+
+
+def _local(skel: Skeleton, i: int, point: np.ndarray) -> np.ndarray:
+    return skel.rest_rotations[i].T @ (point - skel.heads[i])
+
+
+def _bone_geoms(i: int, skel: Skeleton, parts: list[BonePart], scale: float, world_rot: np.ndarray,
+                world_heads: np.ndarray) -> list[_Shape]:
+    part = parts[i]
+    r = anth.SEGMENTS[part.segment].radius * scale
+    children = skel.children(i)
+    tail = _local(skel, i, skel.tails[i])
+    length = float(np.linalg.norm(tail))
+    origin = np.zeros(3)
+    seg = part.segment
+
+    if skel.parents[i] < 0:
+        sockets = [c for c in children if parts[c].segment in ("thigh", "pelvis") and parts[c].side]
+        shapes = []
+        if len(sockets) >= 2:
+            pts = [_local(skel, c, skel.tails[c]) if parts[c].segment == "pelvis" else None for c in sockets]
+            pts = [_local(skel, i, skel.tails[c]) if parts[c].segment == "pelvis" else _local(skel, i, skel.heads[c])
+                   for c in sockets]
+            left = [p for p, c in zip(pts, sockets) if parts[c].side == "L"]
+            right = [p for p, c in zip(pts, sockets) if parts[c].side == "R"]
+            if left and right:
+                shapes.append(_capsule(left[0], right[0], r))
+        up = [c for c in children if parts[c].segment in ("spine", "chest")]
+        end = _local(skel, i, skel.heads[up[0]]) if up else tail
+        shapes.append(_capsule(origin, end, r * 0.9) if np.linalg.norm(end) > r * 0.5 else _sphere(origin, r))
+        return shapes
+    if seg == "foot":
+        return [_foot_box(i, skel, parts, scale, world_rot, world_heads)]
+    if seg == "toe":
+        return [_toe_box(i, skel, parts, scale, world_rot, world_heads)]
+    if seg == "head":
+        direction = tail if length > 0.01 * scale else _local(skel, i, 2 * skel.heads[i] - skel.heads[skel.parents[i]])
+        direction = direction / max(np.linalg.norm(direction), 1e-9)
+        return [_sphere(direction * max(0.8 * r, 0.5 * length), r)]
+    if seg == "hand" and length < 0.06 * scale:
+        # Zero-length end sites leave the hand a stub: give it a palm's length.
+        direction = tail / max(length, 1e-9) if length > 1e-4 else np.array([0.0, 1.0, 0.0])
+        tail = direction * 0.09 * scale
+    if seg in ("spine", "chest", "neck") and children:
+        # Reach the next spine bone so the trunk has no gaps.
+        nxt = [c for c in children if parts[c].segment in ("spine", "chest", "neck", "head")]
+        if nxt:
+            tail = _local(skel, i, skel.heads[nxt[0]])
+    r = min(r, max(0.25 * float(np.linalg.norm(tail)), 0.6 * r)) if seg not in ("spine", "chest", "pelvis") else r
+    return [_capsule(origin, tail, r)]
+
+
+def _foot_frame(up: np.ndarray, forward_hint: np.ndarray) -> np.ndarray:
+    up = up / np.linalg.norm(up)
+    fwd = forward_hint - np.dot(forward_hint, up) * up
+    if np.linalg.norm(fwd) < 1e-6:
+        fwd = np.cross(up, [1.0, 0.0, 0.0])
+    fwd /= np.linalg.norm(fwd)
+    side = np.cross(fwd, up)
+    return np.column_stack([side, fwd, up])
+
+
+def _foot_box(i: int, skel: Skeleton, parts: list[BonePart], scale: float, world_rot: np.ndarray,
+              world_heads: np.ndarray) -> _Shape:
+    """Ankle-to-ball box whose sole lies flat on the ground in the capture's stance.
+
+    End sites are often missing or zero (Blender then invents a tail), so the
+    sole is placed a ball-of-foot height below the toe joint, not at a tail.
+    """
+    toes = [c for c in skel.children(i) if parts[c].segment == "toe"]
+    ball = _local(skel, i, skel.heads[toes[0]]) if toes else _local(skel, i, skel.tails[i])
+    up = _up_at_stance(i, world_rot, world_heads)
+    axes = _foot_frame(up, ball)
+    sole = max(-float(np.dot(ball, up)), 0.0) + anth.BALL_HEIGHT * scale
+    fwd_len = float(np.dot(ball, axes[:, 1])) + (0.0 if toes else anth.BALL_HEIGHT * scale)
+    back = anth.HEEL_BACK * scale
+    half = np.array([anth.FOOT_WIDTH * scale / 2, (fwd_len + back) / 2, sole / 2])
+    center = axes[:, 1] * (fwd_len - back) / 2 - axes[:, 2] * (sole / 2)
+    return _box(center, half, axes)
+
+
+def _toe_box(i: int, skel: Skeleton, parts: list[BonePart], scale: float, world_rot: np.ndarray,
+             world_heads: np.ndarray) -> _Shape:
+    """From the ball of the foot forward, its sole level with the foot's."""
+    tail = _local(skel, i, skel.tails[i])
+    up = _up_at_stance(i, world_rot, world_heads)
+    axes = _foot_frame(up, tail if np.linalg.norm(tail) > 1e-4 else np.array([0.0, 1.0, 0.0]))
+    length = float(np.clip(np.dot(tail, axes[:, 1]), 0.04 * scale, 0.08 * scale))
+    h = anth.BALL_HEIGHT * scale
+    half = np.array([anth.FOOT_WIDTH * scale / 2, length / 2, h / 2])
+    center = axes[:, 1] * length / 2 - axes[:, 2] * (h / 2)
+    return _box(center, half, axes)
+
+
+def _up_at_stance(i: int, world_rot: np.ndarray, world_heads: np.ndarray) -> np.ndarray:
+    """World up in bone i's frame, averaged over the frames where the bone is at its lowest (flat stance)."""
+    z = world_heads[:, i, 2]
+    stance = z <= z.min() + 0.01 * max(float(np.ptp(z)), 1e-6) + 0.005
+    up = world_rot[stance, i, 2, :].mean(axis=0)  # row 2 of R is world z in bone axes
+    return up / np.linalg.norm(up)
+
+
+def _distribute_mass(parts: list[BonePart], geoms: list[list[_Shape]], body_mass: float) -> np.ndarray:
+    """Mass per bone from the segment pools, shared by volume inside a pool."""
+    pools: dict[tuple[str, str], list[int]] = {}
+    for i, part in enumerate(parts):
+        pool = anth.SEGMENTS[part.segment].mass_pool
+        side = part.side if pool in anth.PAIRED else ""
+        pools.setdefault((pool, side), []).append(i)
+    fractions = dict(anth.MASS_POOLS)
+    present = {pool for pool, _ in pools}
+    for pool in list(fractions):
+        if pool in present or pool == "other":
+            continue
+        target = anth.FALLBACK_POOL.get(pool)
+        seen = set()
+        while target is not None and target not in present and target not in seen:
+            seen.add(target)
+            target = anth.FALLBACK_POOL.get(target)
+        if target in present:
+            fractions[target] += fractions[pool]
+        fractions[pool] = 0.0
+    mass = np.zeros(len(parts))
+    for (pool, side), bones in pools.items():
+        share = fractions[pool] if pool != "other" else fractions["other"] * len(bones)
+        vols = np.array([sum(s.volume for s in geoms[b]) for b in bones])
+        mass[bones] = share * vols / vols.sum()
+    return mass / mass.sum() * body_mass
+
+
+def _floor_height(model: mujoco.MjModel, root_qpos: np.ndarray, joint_quats: np.ndarray, foot_geoms: list[int]) -> float:
+    """Lowest point of the foot geometry over the captured motion."""
+    data = mujoco.MjData(model)
+    geoms = foot_geoms or list(range(model.ngeom - 1))
+    lowest = np.inf
+    step = max(1, len(root_qpos) // 400)
+    qadr = [model.jnt_qposadr[j] for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_BALL]
+    for k in range(0, len(root_qpos), step):
+        data.qpos[:7] = root_qpos[k]
+        for j, a in enumerate(qadr):
+            data.qpos[a:a + 4] = joint_quats[k, j]
+        mujoco.mj_kinematics(model, data)
+        for g in geoms:
+            lowest = min(lowest, _geom_bottom(model, data, g))
+    return float(lowest)
+
+
+def _geom_bottom(model: mujoco.MjModel, data: mujoco.MjData, g: int) -> float:
+    z = data.geom_xpos[g, 2]
+    rz = data.geom_xmat[g].reshape(3, 3)[2]
+    size = model.geom_size[g]
+    kind = model.geom_type[g]
+    if kind == mujoco.mjtGeom.mjGEOM_BOX:
+        return float(z - np.abs(rz) @ size)
+    if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
+        return float(z - abs(rz[2]) * size[1] - size[0])
+    return float(z - size[0])
+
+
+def geom_bottoms(model: mujoco.MjModel, data: mujoco.MjData, geoms: np.ndarray) -> np.ndarray:
+    return np.array([_geom_bottom(model, data, int(g)) for g in geoms])
+
+
+def _part_colour(part: BonePart) -> list[float]:
+    group = part.group
+    return {"spine": [0.8, 0.6, 0.4, 1], "head": [0.9, 0.75, 0.6, 1], "arm_l": [0.3, 0.5, 0.9, 1],
+            "arm_r": [0.9, 0.35, 0.3, 1], "leg_l": [0.3, 0.6, 0.95, 1], "leg_r": [0.95, 0.45, 0.35, 1]}[group]

@@ -1,0 +1,50 @@
+"""One call from captured samples to a simulated, measured result."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .anthropometry import HEAD_TOP
+from .humanoid import Humanoid, build_humanoid, figure_height
+from .metrics import TrackingReport, tracking_report
+from .reference import Reference
+from .settings import SimSettings
+from .simulation import ProgressCallback, SimResult, Simulation
+from .skeleton import Skeleton, check_height
+
+
+@dataclass
+class Run:
+    humanoid: Humanoid
+    reference: Reference
+    result: SimResult
+    report: TrackingReport
+
+
+def prepare(skeleton: Skeleton, frames: np.ndarray, fps: float, world_rot: np.ndarray, world_heads: np.ndarray,
+            frame_start: float, frame_end: float, settings: SimSettings) -> Simulation:
+    """Validate, resample and build; the returned simulation has not stepped yet."""
+    skeleton.check_lengths()
+    check_height(figure_height(skeleton, np.asarray(world_heads)) + HEAD_TOP)
+    reference = Reference.from_samples(skeleton, frames, fps, world_rot, world_heads, frame_start, frame_end,
+                                       dt=settings.control_dt)
+    humanoid = build_humanoid(skeleton, reference.world_rot, reference.world_heads, reference.joint_quats,
+                              np.concatenate([reference.root_pos, reference.root_quat], axis=1),
+                              body_mass=settings.body_mass, control_dt=settings.control_dt,
+                              substeps=settings.substeps, friction=settings.friction)
+    return Simulation(humanoid, reference.with_joint_zero(humanoid.joint_zero), settings)
+
+
+def finish(sim: Simulation) -> Run:
+    result = sim.result()
+    report = tracking_report(sim.h, sim.ref, result, sim.settings.blend_in, sim.settings.blend_out)
+    return Run(sim.h, sim.ref, result, report)
+
+
+def simulate(skeleton: Skeleton, frames: np.ndarray, fps: float, world_rot: np.ndarray, world_heads: np.ndarray,
+             frame_start: float, frame_end: float, settings: SimSettings,
+             progress: ProgressCallback | None = None) -> Run:
+    sim = prepare(skeleton, frames, fps, world_rot, world_heads, frame_start, frame_end, settings)
+    sim.run(progress)
+    return finish(sim)

@@ -1,0 +1,142 @@
+"""The captured motion, resampled to the control rate as MuJoCo coordinates."""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from . import quat
+from .errors import InvalidReference
+from .skeleton import Skeleton
+
+
+@dataclass(frozen=True)
+class Reference:
+    """Targets at control rate, k = 0..K, time k*dt after ``frame_start``.
+
+    ``joint_quats[k, j]`` is bone j+1's rotation relative to its rest frame
+    within its parent; root velocities follow MuJoCo's free joint: linear in
+    world, angular in the body frame; ball-joint velocities are body-frame.
+    """
+
+    dt: float
+    fps: float
+    frame_start: float
+    root_pos: np.ndarray       # (K+1, 3)
+    root_quat: np.ndarray      # (K+1, 4)
+    root_linvel: np.ndarray    # (K+1, 3)
+    root_angvel: np.ndarray    # (K+1, 3)
+    joint_quats: np.ndarray    # (K+1, n-1, 4)
+    joint_angvel: np.ndarray   # (K+1, n-1, 3)
+    heads: np.ndarray          # (K+1, n, 3) captured bone heads, for the error metric
+    world_rot: np.ndarray      # (F, n, 3, 3) captured frames at scene rate
+    world_heads: np.ndarray    # (F, n, 3)
+
+    @property
+    def steps(self) -> int:
+        return len(self.root_pos) - 1
+
+    @property
+    def times(self) -> np.ndarray:
+        return np.arange(self.steps + 1) * self.dt
+
+    def frame_of_step(self, k: int | np.ndarray) -> np.ndarray:
+        return self.frame_start + np.asarray(k) * self.dt * self.fps
+
+    def qpos(self, k: int) -> np.ndarray:
+        return np.concatenate([self.root_pos[k], self.root_quat[k], self.joint_quats[k].ravel()])
+
+    def qvel(self, k: int) -> np.ndarray:
+        return np.concatenate([self.root_linvel[k], self.root_angvel[k], self.joint_angvel[k].ravel()])
+
+    def with_joint_zero(self, zero: np.ndarray) -> "Reference":
+        """The same motion with joint rotations measured from ``zero`` instead of the rest pose."""
+        return replace(self, joint_quats=quat.mul(quat.conj(zero)[None], self.joint_quats))
+
+    @classmethod
+    def from_samples(cls, skeleton: Skeleton, frames: np.ndarray, fps: float, world_rot: np.ndarray,
+                     world_heads: np.ndarray, frame_start: float, frame_end: float, dt: float = 0.01) -> "Reference":
+        """From captured bone frames sampled at scene frames ``frames``.
+
+        The samples may extend one frame past each end of the range, which
+        gives the velocities there central differences.
+        """
+        frames = np.asarray(frames, dtype=float)
+        world_rot = np.asarray(world_rot, dtype=float)
+        world_heads = np.asarray(world_heads, dtype=float)
+        n = len(skeleton)
+        if world_rot.shape != (len(frames), n, 3, 3) or world_heads.shape != (len(frames), n, 3):
+            raise InvalidReference(f"captured samples have shapes {world_rot.shape} and {world_heads.shape}, "
+                                   f"expected ({len(frames)}, {n}, 3, 3) and ({len(frames)}, {n}, 3)")
+        if not (np.all(np.isfinite(world_rot)) and np.all(np.isfinite(world_heads))):
+            raise InvalidReference("the captured animation contains non-finite values (NaN or inf)")
+        if frame_end <= frame_start:
+            raise InvalidReference(f"the range must end after it starts, got {frame_start:g}..{frame_end:g}")
+        if frames[0] > frame_start or frames[-1] < frame_end or np.any(np.diff(frames) <= 0):
+            raise InvalidReference("the samples must be increasing and cover the whole range")
+        if fps <= 0:
+            raise InvalidReference(f"fps must be positive, got {fps}")
+
+        # Bone rotations relative to rest, within the parent.
+        rest = skeleton.rest_rotations
+        parents = skeleton.parents[1:]
+        rest_rel = np.einsum("nji,njk->nik", rest[parents], rest[1:])
+        pose_rel = np.einsum("fnji,fnjk->fnik", world_rot[:, parents], world_rot[:, 1:])
+        local = np.einsum("nji,fnjk->fnik", rest_rel, pose_rel)
+        q_joint = _continuous(quat.from_matrix(local))
+        q_root = _continuous(quat.from_matrix(world_rot[:, 0]))
+        p_root = world_heads[:, 0]
+
+        # Velocities at the samples by (central) differences, in seconds.
+        t = (frames - frame_start) / fps
+        w_joint = _angular_velocity(q_joint, t)
+        w_root = _angular_velocity(q_root, t)
+        v_root = np.gradient(p_root, t, axis=0)
+
+        steps = int(np.floor((frame_end - frame_start) / fps / dt + 1e-9))
+        tk = np.arange(steps + 1) * dt
+        i0 = np.clip(np.searchsorted(t, tk, side="right") - 1, 0, len(t) - 2)
+        alpha = np.clip((tk - t[i0]) / (t[i0 + 1] - t[i0]), 0.0, 1.0)
+
+        def lerp(x: np.ndarray) -> np.ndarray:
+            a = alpha.reshape((-1,) + (1,) * (x.ndim - 1))
+            return x[i0] * (1 - a) + x[i0 + 1] * a
+
+        # Cubic Hermite for the root path keeps position and velocity consistent.
+        h = (t[i0 + 1] - t[i0])[:, None]
+        a = alpha[:, None]
+        h00, h10, h01, h11 = 2 * a**3 - 3 * a**2 + 1, a**3 - 2 * a**2 + a, -2 * a**3 + 3 * a**2, a**3 - a**2
+        pos = h00 * p_root[i0] + h10 * h * v_root[i0] + h01 * p_root[i0 + 1] + h11 * h * v_root[i0 + 1]
+        return cls(
+            dt=dt, fps=float(fps), frame_start=float(frame_start),
+            root_pos=pos,
+            root_quat=quat.slerp(q_root[i0], q_root[i0 + 1], alpha),
+            root_linvel=lerp(v_root), root_angvel=lerp(w_root),
+            joint_quats=quat.slerp(q_joint[i0], q_joint[i0 + 1], alpha[:, None]),
+            joint_angvel=lerp(w_joint), heads=lerp(world_heads),
+            world_rot=world_rot, world_heads=world_heads,
+        )
+
+
+def _continuous(q: np.ndarray) -> np.ndarray:
+    """Flip signs along time so neighbouring quaternions lie in one hemisphere."""
+    q = q.copy()
+    for f in range(1, len(q)):
+        flip = np.sum(q[f] * q[f - 1], axis=-1) < 0
+        q[f][flip] *= -1
+    return q
+
+
+def _angular_velocity(q: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Body-frame angular velocity of a quaternion track (F, ..., 4)."""
+    w = np.zeros(q.shape[:-1] + (3,))
+    if len(q) < 2:
+        return w
+    idx = np.arange(len(q))
+    lo = np.maximum(idx - 1, 0)
+    hi = np.minimum(idx + 1, len(q) - 1)
+    span = (t[hi] - t[lo]).reshape((-1,) + (1,) * (q.ndim - 1))
+    # The difference of the bracketing samples, taken in the middle sample's frame.
+    rel_hi = quat.mul(quat.conj(q), q[hi])
+    rel_lo = quat.mul(quat.conj(q), q[lo])
+    return (quat.log(rel_hi) - quat.log(rel_lo)) / span

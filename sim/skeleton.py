@@ -1,0 +1,99 @@
+"""A skeleton as plain arrays, the only thing the physics needs from a rig."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InvalidSkeleton
+
+MIN_BONE_LENGTH = 5e-4  # metres; Blender keeps bones shorter than this only by accident
+MIN_HEIGHT = 0.3
+MAX_HEIGHT = 5.0
+
+
+@dataclass(frozen=True)
+class Skeleton:
+    """Bones in rest pose, in world metres, parents before children.
+
+    ``rest_rotations[i]`` has the bone's local axes as columns (Blender's
+    convention: +Y runs from head to tail).
+    """
+
+    names: tuple[str, ...]
+    parents: np.ndarray          # (n,) int, -1 for the root
+    heads: np.ndarray            # (n, 3)
+    tails: np.ndarray            # (n, 3)
+    rest_rotations: np.ndarray   # (n, 3, 3)
+    index: dict[str, int] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        n = len(self.names)
+        shapes = {"parents": (n,), "heads": (n, 3), "tails": (n, 3), "rest_rotations": (n, 3, 3)}
+        for attr, shape in shapes.items():
+            if np.shape(getattr(self, attr)) != shape:
+                raise InvalidSkeleton(f"skeleton {attr} has shape {np.shape(getattr(self, attr))}, expected {shape}")
+        if n == 0:
+            raise InvalidSkeleton("the armature has no deform bones to simulate")
+        for i, p in enumerate(self.parents):
+            if p >= i:
+                raise InvalidSkeleton(f"bone {self.names[i]!r} comes before its parent; order bones parents-first")
+        roots = [self.names[i] for i in range(n) if self.parents[i] < 0]
+        if len(roots) != 1:
+            raise InvalidSkeleton(f"the simulated bones must form one tree with one root, found roots {roots}")
+        object.__setattr__(self, "index", {name: i for i, name in enumerate(self.names)})
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    @property
+    def lengths(self) -> np.ndarray:
+        return np.linalg.norm(self.tails - self.heads, axis=1)
+
+    def children(self, i: int) -> list[int]:
+        return [c for c in range(len(self)) if self.parents[c] == i]
+
+    def height(self, heads_world: np.ndarray | None = None) -> float:
+        """Extent along world Z of a pose (rest pose by default)."""
+        pts = np.concatenate([self.heads, self.tails]) if heads_world is None else heads_world
+        return float(np.ptp(pts[:, 2]))
+
+    def check_lengths(self) -> None:
+        short = [n for n, length in zip(self.names, self.lengths) if length < MIN_BONE_LENGTH]
+        if short:
+            raise InvalidSkeleton(
+                f"bones shorter than {MIN_BONE_LENGTH * 1000:g} mm cannot get a body: {', '.join(short)}. "
+                "Give them length in Edit Mode or untick Deform on them"
+            )
+
+    def subset(self, keep: list[int]) -> "Skeleton":
+        """Bones ``keep`` (sorted), re-parented to their nearest kept ancestor."""
+        keep = sorted(keep)
+        remap = {old: new for new, old in enumerate(keep)}
+        parents = []
+        for old in keep:
+            p = int(self.parents[old])
+            while p >= 0 and p not in remap:
+                p = int(self.parents[p])
+            parents.append(remap.get(p, -1))
+        return Skeleton(
+            names=tuple(self.names[i] for i in keep),
+            parents=np.array(parents, dtype=int),
+            heads=self.heads[keep].copy(),
+            tails=self.tails[keep].copy(),
+            rest_rotations=self.rest_rotations[keep].copy(),
+        )
+
+
+def check_height(height: float) -> None:
+    if not MIN_HEIGHT <= height <= MAX_HEIGHT:
+        hint = ""
+        if height > MAX_HEIGHT:
+            hint = (f" A capture imported in centimetres at scale 1 is {height:.0f} m tall: re-import the BVH "
+                    "with Scale 0.01 (or the clip's unit-to-metre factor), or scale the armature down and "
+                    "apply the scale (Ctrl+A > Scale)")
+        else:
+            hint = " Scale the armature up to real size in metres and apply the scale (Ctrl+A > Scale)"
+        raise InvalidSkeleton(
+            f"the figure is {height:.3g} m tall, outside the plausible {MIN_HEIGHT}-{MAX_HEIGHT} m human range.{hint}"
+        )
