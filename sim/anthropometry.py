@@ -3,8 +3,10 @@
 Mass fractions follow de Leva (1996, adjusting Zatsiorsky-Seluyanov), male
 values: head+neck 6.94 %, trunk 43.46 % (upper 15.96, middle 16.33, lower
 11.17), upper arm 2.71, forearm 1.62, hand 0.61, thigh 14.16, shank 4.33,
-foot 1.37. Torque limits are round numbers near adult peak isometric joint
-strength (Anderson et al. 2007 for the legs, Winter's tables elsewhere);
+foot 1.37. Torque limits are adult peak joint strength (Anderson et al. 2007
+for the legs, Winter's tables elsewhere) with about 1.5x headroom for
+dynamic peaks, since a capture is always a little harder to follow than
+its performer found it;
 ranges are the cone half-angle a ball joint may rotate from the rest pose.
 """
 from __future__ import annotations
@@ -40,20 +42,20 @@ FALLBACK_POOL = {
 }
 
 SEGMENTS: dict[str, SegmentSpec] = {
-    "pelvis":    SegmentSpec("pelvis",    0.085, 400.0, 60.0),
-    "spine":     SegmentSpec("trunk",     0.085, 400.0, 60.0),
-    "chest":     SegmentSpec("trunk",     0.100, 400.0, 60.0),
+    "pelvis":    SegmentSpec("pelvis",    0.085, 600.0, 60.0),
+    "spine":     SegmentSpec("trunk",     0.085, 600.0, 60.0),
+    "chest":     SegmentSpec("trunk",     0.100, 600.0, 60.0),
     "neck":      SegmentSpec("neck",      0.050, 80.0,  70.0),
     "head":      SegmentSpec("head",      0.095, 60.0,  70.0),
     "clavicle":  SegmentSpec("clavicle",  0.040, 150.0, 45.0),
     "upper_arm": SegmentSpec("upper_arm", 0.045, 150.0, 150.0),
     "forearm":   SegmentSpec("forearm",   0.035, 100.0, 150.0),
-    "hand":      SegmentSpec("hand",      0.030, 40.0,  90.0),
-    "finger":    SegmentSpec("finger",    0.012, 10.0,  100.0),
-    "thigh":     SegmentSpec("thigh",     0.070, 400.0, 130.0),
-    "shin":      SegmentSpec("shin",      0.050, 350.0, 160.0),
-    "foot":      SegmentSpec("foot",      0.045, 250.0, 70.0),
-    "toe":       SegmentSpec("toe",       0.025, 60.0,  70.0),
+    "hand":      SegmentSpec("hand",      0.030, 60.0,  90.0),
+    "finger":    SegmentSpec("finger",    0.012, 20.0,  100.0),
+    "thigh":     SegmentSpec("thigh",     0.070, 600.0, 130.0),
+    "shin":      SegmentSpec("shin",      0.050, 450.0, 160.0),
+    "foot":      SegmentSpec("foot",      0.045, 300.0, 70.0),
+    "toe":       SegmentSpec("toe",       0.025, 80.0,  70.0),
     "other":     SegmentSpec("other",     0.020, 30.0,  120.0),
 }
 

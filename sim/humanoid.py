@@ -112,7 +112,8 @@ def build_humanoid(skeleton: Skeleton, world_rot: np.ndarray, world_heads: np.nd
     for i in range(n):
         p = int(skeleton.parents[i])
         if p < 0:
-            pos, rot = skeleton.heads[i], rest[i]
+            # The free joint's zero is the capture's first frame, so an export opens in pose.
+            pos, rot = root_qpos[0, :3], quat.to_matrix(root_qpos[0, 3:])
             parent_body = spec.worldbody
         else:
             pos = rest[p].T @ (skeleton.heads[i] - skeleton.heads[p])
@@ -144,8 +145,7 @@ def build_humanoid(skeleton: Skeleton, world_rot: np.ndarray, world_heads: np.nd
                 foot_geom_names.append(name)
             g.rgba = _part_colour(part)
 
-    target = spec.worldbody.add_body(name=ROOT_TARGET, mocap=True, pos=skeleton.heads[0],
-                                     quat=quat.from_matrix(rest[0]))
+    target = spec.worldbody.add_body(name=ROOT_TARGET, mocap=True, pos=root_qpos[0, :3], quat=root_qpos[0, 3:])
     target.add_site(name="root_target_site", size=[0.02, 0, 0], rgba=[1, 0.5, 0, 0.5])
     for axis, label in enumerate(("x", "y", "z", "rx", "ry", "rz")):
         gear = [0.0] * 6

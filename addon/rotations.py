@@ -1,0 +1,69 @@
+"""Rotation-channel conversions for baking, vectorised over frames and bones."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..sim import quat
+
+_AXIS = {"X": 0, "Y": 1, "Z": 2}
+EULER_ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
+
+
+def matrix_to_euler(m: np.ndarray, order: str) -> np.ndarray:
+    """Blender Euler angles (..., 3), indexed x, y, z, of rotations (..., 3, 3).
+
+    Blender's order "XYZ" applies X first: R = Rz @ Ry @ Rx.
+    """
+    i, j, k = (_AXIS[c] for c in order)
+    odd = (j - i) % 3 != 1
+    sign = -1.0 if odd else 1.0
+    # Shoemake's Tait-Bryan extraction for R = R_k(c) R_j(b) R_i(a).
+    sb = -sign * m[..., k, i]
+    b = np.arcsin(np.clip(sb, -1.0, 1.0))
+    a = np.arctan2(sign * m[..., k, j], m[..., k, k])
+    c = np.arctan2(sign * m[..., j, i], m[..., i, i])
+    # Gimbal lock: fold everything into the first angle.
+    lock = np.abs(sb) > 1.0 - 1e-9
+    if np.any(lock):
+        a = np.where(lock, np.arctan2(-sign * m[..., j, k], m[..., j, j]), a)
+        c = np.where(lock, 0.0, c)
+    out = np.empty(m.shape[:-2] + (3,))
+    out[..., i], out[..., j], out[..., k] = a, b, c
+    return out
+
+
+def euler_compatible(e: np.ndarray, ref: np.ndarray, order: str) -> np.ndarray:
+    """The equivalent Euler triple closest to ``ref`` (like Blender's compat).
+
+    Considers the flipped solution (a+pi, pi-b, c+pi) and 2*pi wraps, so that
+    baked channels blend smoothly with the original ones on the NLA.
+    """
+    i, j, k = (_AXIS[c] for c in order)
+    flipped = e.copy()
+    flipped[..., i] += np.pi
+    flipped[..., j] = np.pi - e[..., j]
+    flipped[..., k] += np.pi
+    best = []
+    for cand in (e, flipped):
+        cand = cand + 2 * np.pi * np.round((ref - cand) / (2 * np.pi))
+        best.append(cand)
+    d0 = np.abs(best[0] - ref).sum(axis=-1, keepdims=True)
+    d1 = np.abs(best[1] - ref).sum(axis=-1, keepdims=True)
+    return np.where(d1 < d0, best[1], best[0])
+
+
+def quat_compatible(q: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """Sign-flip ``q`` into the hemisphere of ``ref`` (both (..., 4))."""
+    return np.where((np.sum(q * ref, axis=-1) < 0)[..., None], -q, q)
+
+
+def matrix_to_quat(m: np.ndarray) -> np.ndarray:
+    return quat.from_matrix(m)
+
+
+def quat_to_axis_angle(q: np.ndarray) -> np.ndarray:
+    """Blender's axis-angle channels (angle, x, y, z)."""
+    r = quat.log(q)
+    angle = np.linalg.norm(r, axis=-1)
+    axis = np.where(angle[..., None] > 1e-9, r / np.maximum(angle, 1e-12)[..., None], [0.0, 1.0, 0.0])
+    return np.concatenate([angle[..., None], axis], axis=-1)

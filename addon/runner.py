@@ -1,0 +1,142 @@
+"""Simulate Range, start to finish, as a job the modal operator and the CLI share."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..sim import SimSettings, pipeline
+from ..sim.errors import StuntDoubleError
+from . import bake, rig
+
+VERSION = "0.1.0"
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    object_name: str
+    frame_start: int
+    frame_end: int
+    mean_error_mm: float
+    max_error_mm: float
+    foot_penetration_mm: float
+    seconds: float
+    action_name: str
+
+    def text(self) -> str:
+        return (f"Simulated '{self.object_name}' frames {self.frame_start}-{self.frame_end} in {self.seconds:.2f} s: "
+                f"tracking error mean {self.mean_error_mm:.1f} mm, max {self.max_error_mm:.1f} mm")
+
+
+def settings_from_props(props) -> SimSettings:
+    """The object's Stunt Double properties as validated simulation settings."""
+    return SimSettings(
+        body_mass=props.body_mass, joint_stiffness=props.joint_stiffness, joint_damping=props.joint_damping,
+        root_stiffness=props.root_stiffness, root_damping=props.root_damping,
+        use_root_actuator=props.use_root_actuator, joint_strength=props.joint_strength,
+        friction=props.friction, blend_in=props.blend_in, blend_out=props.blend_out,
+    )
+
+
+def resolve_range(scene, props) -> tuple[int, int]:
+    """The object's own range if set, else the preview range if on, else the scene range."""
+    if props.use_custom_range:
+        return int(props.frame_start), int(props.frame_end)
+    if scene.use_preview_range:
+        return int(scene.frame_preview_start), int(scene.frame_preview_end)
+    return int(scene.frame_start), int(scene.frame_end)
+
+
+class SimulationJob:
+    """Sample and build on creation, ``step`` until done, then ``finish`` bakes.
+
+    Nothing in the scene changes before ``finish``; dropping the job is a
+    clean cancel.
+    """
+
+    def __init__(self, scene, obj, frame_start: int, frame_end: int, settings: SimSettings) -> None:
+        self.started = time.perf_counter()
+        self.scene = scene
+        self.object_name = obj.name
+        self.settings = settings
+        self.rig = _sample_without_previous_bake(scene, obj, frame_start, frame_end)
+        self.sim = pipeline.prepare(self.rig.skeleton, self.rig.frames, self.rig.fps, self.rig.world_rot,
+                                    self.rig.world_heads, frame_start, frame_end, settings)
+
+    @property
+    def progress(self) -> float:
+        return self.sim.k / max(self.sim.ref.steps, 1)
+
+    def step(self, control_steps: int = 25) -> bool:
+        """Advance; True while there is more to simulate."""
+        return self.sim.advance(control_steps)
+
+    def finish(self, obj) -> RunSummary:
+        while self.step(1000):
+            pass
+        run = pipeline.finish(self.sim)
+        frames = np.arange(self.rig.frame_start, self.rig.frame_end + 1).astype(float)
+        heads, rots = run.result.sample(frames)
+        pose = bake.pose_matrices(self.rig, frames, heads, rots)
+        basis = bake.basis_matrices(self.rig, pose, self.rig.sim_bones)
+        channels = bake.channels_for(self.rig, frames, basis)
+        s = self.settings
+        meta = {"version": VERSION, "frame_start": self.rig.frame_start, "frame_end": self.rig.frame_end,
+                "mean_error_mm": run.report.mean_error * 1000, "max_error_mm": run.report.max_error * 1000,
+                "settings": {k: (float(v) if not isinstance(v, bool) else int(v)) for k, v in vars(s).items()}}
+        action, _, _ = bake.write_bake(obj, self.rig, frames, channels, s.blend_in, s.blend_out, meta)
+        summary = RunSummary(
+            object_name=obj.name, frame_start=self.rig.frame_start, frame_end=self.rig.frame_end,
+            mean_error_mm=run.report.mean_error * 1000, max_error_mm=run.report.max_error * 1000,
+            foot_penetration_mm=run.report.foot_penetration * 1000,
+            seconds=time.perf_counter() - self.started, action_name=action.name)
+        props = obj.stunt_double
+        props.last_mean_error = summary.mean_error_mm
+        props.last_max_error = summary.max_error_mm
+        props.last_seconds = summary.seconds
+        props.last_range = (summary.frame_start, summary.frame_end)
+        props.has_result = True
+        return summary
+
+
+def _sample_without_previous_bake(scene, obj, frame_start: int, frame_end: int) -> rig.RigSamples:
+    """Sample the capture as the animator sees it, minus our own earlier result."""
+    track = bake.find_track(obj)
+    muted = track.mute if track is not None else None
+    if track is not None:
+        track.mute = True
+    try:
+        return rig.sample_rig(scene, obj, frame_start, frame_end)
+    finally:
+        if track is not None:
+            track.mute = muted
+            scene.frame_set(scene.frame_current, subframe=scene.frame_subframe)
+
+
+def simulate(scene, obj, frame_start: int, frame_end: int, settings: SimSettings,
+             report=print, chunk: int = 100) -> RunSummary:
+    """Synchronous run with progress lines, for background mode and the CLI."""
+    job = SimulationJob(scene, obj, frame_start, frame_end, settings)
+    last = -1
+    while job.step(chunk):
+        pct = int(job.progress * 100)
+        if pct // 10 != last // 10:
+            report(f"Stunt Double: simulating {pct}%")
+            last = pct
+    summary = job.finish(obj)
+    report(summary.text())
+    return summary
+
+
+def export_mjcf(scene, obj, frame_start: int, frame_end: int, settings: SimSettings, filepath: str) -> str:
+    """Write the humanoid (and its floor) the range would simulate, as MJCF."""
+    job = SimulationJob(scene, obj, frame_start, frame_end, settings)
+    xml = job.sim.h.to_xml()
+    with open(filepath, "w", encoding="utf-8") as fh:
+        fh.write(xml)
+    return filepath
+
+
+__all__ = ["RunSummary", "SimulationJob", "StuntDoubleError", "export_mjcf", "resolve_range",
+           "settings_from_props", "simulate"]
