@@ -162,7 +162,7 @@ def new_baked_action(
     n = len(frames)
     action = bpy.data.actions.new(name)  # Blender suffixes clashing names
     action.use_fake_user = False
-    if hasattr(action, "id_root"):
+    if "id_root" in action.bl_rna.properties:  # hasattr would read the unset enum and warn
         action.id_root = obj.id_type
 
     fcurves, groups = _fcurve_container(action, obj)

@@ -59,6 +59,8 @@ def basis_matrices(rig: RigSamples, pose: np.ndarray, bones: np.ndarray) -> np.n
 def channels_for(rig: RigSamples, frames: np.ndarray, basis: np.ndarray) -> list[action_io.Channel]:
     """F-curve channels in each bone's own rotation mode; location on the simulated root only."""
     idx = np.searchsorted(rig.frames, frames)
+    # The original channels' own branch (Euler wraps, quaternion sign), so both blend smoothly.
+    original = basis_matrices(rig, rig.pose_matrices[idx], rig.sim_bones)[..., :3, :3]
     channels: list[action_io.Channel] = []
     for n, b in enumerate(rig.sim_bones):
         name = rig.bone_names[b]
@@ -67,18 +69,37 @@ def channels_for(rig: RigSamples, frames: np.ndarray, basis: np.ndarray) -> list
         rot = rot / np.linalg.norm(rot, axis=1, keepdims=True)  # drop any bone scale
         mode = rig.rotation_modes[b]
         if mode in EULER_ORDERS:
-            values = euler_compatible(matrix_to_euler(rot, mode), rig.pose_euler[idx, b], mode)
+            ref = _continuous_euler(matrix_to_euler(original[:, n], mode), rig.start_euler[b], mode)
+            values = euler_compatible(matrix_to_euler(rot, mode), ref, mode)
             channels += [action_io.Channel(f"{path}.rotation_euler", i, name, values[:, i]) for i in range(3)]
         elif mode == "AXIS_ANGLE":
             values = quat_to_axis_angle(matrix_to_quat(rot))
             channels += [action_io.Channel(f"{path}.rotation_axis_angle", i, name, values[:, i]) for i in range(4)]
         else:
-            values = quat_compatible(matrix_to_quat(rot), rig.pose_quat[idx, b])
+            ref = _continuous_quat(matrix_to_quat(original[:, n]), rig.start_quat[b])
+            values = quat_compatible(matrix_to_quat(rot), ref)
             channels += [action_io.Channel(f"{path}.rotation_quaternion", i, name, values[:, i]) for i in range(4)]
         if n == 0:
             loc = basis[:, n, :3, 3]
             channels += [action_io.Channel(f"{path}.location", i, name, loc[:, i]) for i in range(3)]
     return channels
+
+
+def _continuous_euler(e: np.ndarray, start: np.ndarray, order: str) -> np.ndarray:
+    """Frame-to-frame compatible Euler track beginning on the branch of ``start``."""
+    out = np.empty_like(e)
+    prev = start
+    for f in range(len(e)):
+        prev = out[f] = euler_compatible(e[f], prev, order)
+    return out
+
+
+def _continuous_quat(q: np.ndarray, start: np.ndarray) -> np.ndarray:
+    out = np.empty_like(q)
+    prev = start
+    for f in range(len(q)):
+        prev = out[f] = quat_compatible(q[f], prev)
+    return out
 
 
 def _escape(name: str) -> str:

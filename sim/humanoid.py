@@ -24,6 +24,7 @@ FLOOR = "floor"
 
 # Collision bits: bodies touch the world (bit 0 of conaffinity) but not each other.
 BODY_CONTYPE, BODY_CONAFFINITY = 1, 0
+CONTACT_SOLREF = [0.01, 1.0]  # stiffer than MuJoCo's 0.02 s so landings sink millimetres, not centimetres
 WORLD_CONTYPE, WORLD_CONAFFINITY = 0, 1
 
 
@@ -138,7 +139,8 @@ def build_humanoid(skeleton: Skeleton, world_rot: np.ndarray, world_heads: np.nd
             name = f"{_body_name(skeleton.names[i])}_geom{k}"
             g = body.add_geom(name=name, type=shape.kind, size=shape.size, pos=shape.pos, quat=shape.quat,
                               mass=masses[i] * volumes[k] / volumes.sum(),
-                              contype=BODY_CONTYPE, conaffinity=BODY_CONAFFINITY, friction=[friction, 0.005, 0.0001])
+                              contype=BODY_CONTYPE, conaffinity=BODY_CONAFFINITY, friction=[friction, 0.005, 0.0001],
+                              solref=CONTACT_SOLREF)
             if shape.kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
                 g.fromto = shape.fromto
             if part.segment in ("foot", "toe"):
@@ -159,7 +161,8 @@ def build_humanoid(skeleton: Skeleton, world_rot: np.ndarray, world_heads: np.nd
 
     floor = spec.worldbody.add_geom(name=FLOOR, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05],
                                     contype=WORLD_CONTYPE, conaffinity=WORLD_CONAFFINITY,
-                                    friction=[friction, 0.005, 0.0001], rgba=[0.5, 0.55, 0.6, 1])
+                                    friction=[friction, 0.005, 0.0001], rgba=[0.5, 0.55, 0.6, 1],
+                                    solref=CONTACT_SOLREF)
     spec.worldbody.add_light(pos=[0, 0, 6], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
     model = spec.compile()
 

@@ -10,6 +10,8 @@ from .humanoid import Humanoid, geom_bottoms
 from .reference import Reference
 from .simulation import SimResult
 
+GLITCH_MARGIN = 0.5  # seconds around a capture glitch that the clean maximum skips
+
 
 @dataclass(frozen=True)
 class TrackingReport:
@@ -18,12 +20,20 @@ class TrackingReport:
     per_step: np.ndarray     # (K+1,) mean over bones
     window: tuple[int, int]  # control steps measured
     foot_penetration: float  # deepest foot point below the floor, metres (>= 0)
+    foot_penetration_clean: float  # the same away from capture glitches
     root_height_start: float
     root_height_end: float
+    glitch_frames: np.ndarray        # capture frames flagged as implausible jumps
+    max_error_clean: float           # max error away from glitches (GLITCH_MARGIN seconds)
 
     def summary(self) -> str:
-        return (f"tracking error mean {self.mean_error * 1000:.1f} mm, max {self.max_error * 1000:.1f} mm; "
+        text = (f"tracking error mean {self.mean_error * 1000:.1f} mm, max {self.max_error * 1000:.1f} mm; "
                 f"deepest foot {self.foot_penetration * 1000:.1f} mm below the floor")
+        if len(self.glitch_frames):
+            shown = ", ".join(f"{f:g}" for f in self.glitch_frames[:5]) + (" ..." if len(self.glitch_frames) > 5 else "")
+            text += (f"; the capture jumps implausibly at frame(s) {shown} (away from them: max "
+                     f"{self.max_error_clean * 1000:.1f} mm, deepest foot {self.foot_penetration_clean * 1000:.1f} mm)")
+        return text
 
 
 def tracking_report(humanoid: Humanoid, reference: Reference, result: SimResult,
@@ -35,17 +45,34 @@ def tracking_report(humanoid: Humanoid, reference: Reference, result: SimResult,
     lo = min(int(np.ceil(skip_start_frames * steps_per_frame)), K)
     hi = max(K - int(np.ceil(skip_end_frames * steps_per_frame)), lo)
     window = per_step_bone[lo: hi + 1]
+    frames = reference.frame_of_step(np.arange(lo, hi + 1))
+    near = np.zeros(len(frames), dtype=bool)
+    for f in reference.glitch_frames:
+        near |= np.abs(frames - f) <= GLITCH_MARGIN * reference.fps
+    masked = window.copy()
+    masked[near] = 0.0
+    for f, bone in reference.small_glitches:
+        hit = np.abs(frames - f) <= GLITCH_MARGIN * reference.fps
+        masked[np.ix_(hit, humanoid.skeleton.subtree(bone))] = 0.0
+    clean = masked
     data = mujoco.MjData(humanoid.model)
-    deepest = 0.0
+    sink = np.zeros(K + 1)
     if len(humanoid.foot_geoms):
         for k in range(0, K + 1):
             data.qpos[:] = result.qpos[k]
             mujoco.mj_kinematics(humanoid.model, data)
-            low = geom_bottoms(humanoid.model, data, humanoid.foot_geoms).min()
-            deepest = max(deepest, humanoid.floor_height - low)
+            sink[k] = humanoid.floor_height - geom_bottoms(humanoid.model, data, humanoid.foot_geoms).min()
+    sink = np.maximum(sink, 0.0)
+    all_frames = reference.frame_of_step(np.arange(K + 1))
+    near_all = np.zeros(K + 1, dtype=bool)
+    for f in reference.glitch_frames:
+        near_all |= np.abs(all_frames - f) <= GLITCH_MARGIN * reference.fps
+    deepest = float(sink.max())
+    deepest_clean = float(sink[~near_all].max()) if np.any(~near_all) else deepest
     return TrackingReport(
         mean_error=float(window.mean()), max_error=float(window.max()), per_step=per_step_bone.mean(axis=1),
-        window=(lo, hi), foot_penetration=float(deepest),
+        window=(lo, hi), foot_penetration=deepest, foot_penetration_clean=deepest_clean,
         root_height_start=float(result.body_pos[0, 0, 2] - humanoid.floor_height),
         root_height_end=float(result.body_pos[-1, 0, 2] - humanoid.floor_height),
+        glitch_frames=np.asarray(reference.glitch_frames), max_error_clean=float(clean.max()),
     )

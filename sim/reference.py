@@ -31,6 +31,8 @@ class Reference:
     heads: np.ndarray          # (K+1, n, 3) captured bone heads, for the error metric
     world_rot: np.ndarray      # (F, n, 3, 3) captured frames at scene rate
     world_heads: np.ndarray    # (F, n, 3)
+    glitch_frames: np.ndarray  # scene frames where the capture jumps faster than a body can move
+    small_glitches: tuple      # (frame, bone) pairs where a short bone (finger, thumb) spins implausibly
 
     @property
     def steps(self) -> int:
@@ -115,6 +117,8 @@ class Reference:
             joint_quats=quat.slerp(q_joint[i0], q_joint[i0 + 1], alpha[:, None]),
             joint_angvel=lerp(w_joint), heads=lerp(world_heads),
             world_rot=world_rot, world_heads=world_heads,
+            glitch_frames=_glitches(frames, fps, world_rot[:, skeleton.lengths >= GLITCH_MIN_BONE], world_heads),
+            small_glitches=_small_glitches(frames, fps, world_rot, skeleton.lengths < GLITCH_MIN_BONE),
         )
 
 
@@ -140,3 +144,29 @@ def _angular_velocity(q: np.ndarray, t: np.ndarray) -> np.ndarray:
     rel_hi = quat.mul(quat.conj(q), q[hi])
     rel_lo = quat.mul(quat.conj(q), q[lo])
     return (quat.log(rel_hi) - quat.log(rel_lo)) / span
+
+
+GLITCH_ANGULAR_SPEED = 50.0   # rad/s of any bone between two frames
+GLITCH_LINEAR_SPEED = 15.0    # m/s of the root
+GLITCH_MIN_BONE = 0.08        # m; fingers and thumbs in optical capture spin freely
+
+
+def _glitches(frames: np.ndarray, fps: float, world_rot: np.ndarray, world_heads: np.ndarray) -> np.ndarray:
+    """Frames whose step to the next frame is physically implausible (marker swaps, pops)."""
+    if len(frames) < 2:
+        return np.zeros(0)
+    q = quat.from_matrix(world_rot)
+    dt = np.diff(frames) / fps
+    spin = quat.angle_between(q[:-1], q[1:]).max(axis=1) / dt
+    speed = np.linalg.norm(np.diff(world_heads[:, 0], axis=0), axis=1) / dt
+    return frames[:-1][(spin > GLITCH_ANGULAR_SPEED) | (speed > GLITCH_LINEAR_SPEED)]
+
+
+def _small_glitches(frames: np.ndarray, fps: float, world_rot: np.ndarray, short: np.ndarray) -> tuple:
+    bones = np.flatnonzero(short)
+    if len(frames) < 2 or len(bones) == 0:
+        return ()
+    q = quat.from_matrix(world_rot[:, bones])
+    spin = quat.angle_between(q[:-1], q[1:]) / (np.diff(frames) / fps)[:, None]
+    f_idx, b_idx = np.nonzero(spin > GLITCH_ANGULAR_SPEED)
+    return tuple((float(frames[f]), int(bones[b])) for f, b in zip(f_idx, b_idx))

@@ -53,6 +53,14 @@ class Skeleton:
     def children(self, i: int) -> list[int]:
         return [c for c in range(len(self)) if self.parents[c] == i]
 
+    def subtree(self, i: int) -> list[int]:
+        """Bone i and all its descendants."""
+        out = [i]
+        for c in range(i + 1, len(self)):
+            if self.parents[c] in out:
+                out.append(c)
+        return out
+
     def height(self, heads_world: np.ndarray | None = None) -> float:
         """Extent along world Z of a pose (rest pose by default)."""
         pts = np.concatenate([self.heads, self.tails]) if heads_world is None else heads_world
