@@ -23,10 +23,11 @@ class RunSummary:
     foot_penetration_mm: float
     seconds: float
     action_name: str
+    report: str = ""
 
     def text(self) -> str:
         return (f"Simulated '{self.object_name}' frames {self.frame_start}-{self.frame_end} in {self.seconds:.2f} s: "
-                f"tracking error mean {self.mean_error_mm:.1f} mm, max {self.max_error_mm:.1f} mm")
+                f"{self.report}")
 
 
 def settings_from_props(props) -> SimSettings:
@@ -60,9 +61,13 @@ class SimulationJob:
         self.scene = scene
         self.object_name = obj.name
         self.settings = settings
+        self.timings: dict[str, float] = {}
         self.rig = _sample_without_previous_bake(scene, obj, frame_start, frame_end)
+        self.timings["sample"] = time.perf_counter() - self.started
+        t = time.perf_counter()
         self.sim = pipeline.prepare(self.rig.skeleton, self.rig.frames, self.rig.fps, self.rig.world_rot,
                                     self.rig.world_heads, frame_start, frame_end, settings)
+        self.timings["build"] = time.perf_counter() - t
 
     @property
     def progress(self) -> float:
@@ -75,7 +80,11 @@ class SimulationJob:
     def finish(self, obj) -> RunSummary:
         while self.step(1000):
             pass
+        self.timings["simulate"] = self.sim.wall_time
+        t = time.perf_counter()
         run = pipeline.finish(self.sim)
+        self.timings["measure"] = time.perf_counter() - t
+        t = time.perf_counter()
         frames = np.arange(self.rig.frame_start, self.rig.frame_end + 1).astype(float)
         heads, rots = run.result.sample(frames)
         pose = bake.pose_matrices(self.rig, frames, heads, rots)
@@ -84,13 +93,18 @@ class SimulationJob:
         s = self.settings
         meta = {"version": VERSION, "frame_start": self.rig.frame_start, "frame_end": self.rig.frame_end,
                 "mean_error_mm": run.report.mean_error * 1000, "max_error_mm": run.report.max_error * 1000,
+                "max_error_clean_mm": run.report.max_error_clean * 1000,
+                "foot_penetration_mm": run.report.foot_penetration * 1000,
+                "foot_penetration_clean_mm": run.report.foot_penetration_clean * 1000,
+                "glitch_frames": [float(f) for f in run.report.glitch_frames],
                 "settings": {k: (float(v) if not isinstance(v, bool) else int(v)) for k, v in vars(s).items()}}
         action, _, _ = bake.write_bake(obj, self.rig, frames, channels, s.blend_in, s.blend_out, meta)
+        self.timings["bake"] = time.perf_counter() - t
         summary = RunSummary(
             object_name=obj.name, frame_start=self.rig.frame_start, frame_end=self.rig.frame_end,
             mean_error_mm=run.report.mean_error * 1000, max_error_mm=run.report.max_error * 1000,
             foot_penetration_mm=run.report.foot_penetration * 1000,
-            seconds=time.perf_counter() - self.started, action_name=action.name)
+            seconds=time.perf_counter() - self.started, action_name=action.name, report=run.report.summary())
         props = obj.stunt_double
         props.last_mean_error = summary.mean_error_mm
         props.last_max_error = summary.max_error_mm

@@ -1,0 +1,64 @@
+# Stunt Double: build, test, demo and bench.
+# Only Python 3.11 and make are needed; everything else comes from PyPI into .venv/.
+
+PYTHON ?= python3.11
+VENV := .venv
+BPY_42 := 4.2.23
+BPY_50 := 5.0.1
+# The numpy that Blender 4.2-5.0 ship; without the pin pip pulls numpy 2 beside bpy 4.2.
+NUMPY := 1.26.4
+MUJOCO := 4.0.1
+PY42 := $(VENV)/bpy42/bin/python
+PY50 := $(VENV)/bpy50/bin/python
+BVH ?=
+PYTEST_ARGS ?= -q
+
+SOURCES := $(shell find __init__.py blender_manifest.toml README.md addon operators panels sim -type f \
+             \( -name '*.py' -o -name '*.toml' -o -name '*.md' \) 2>/dev/null)
+
+.PHONY: all venv extension test test-42 test-50 demo bench clean help
+
+all: test
+
+help:
+	@echo "make demo       simulate a built-in walk (or BVH=clip.bvh) and save out/demo.blend"
+	@echo "make test       build the extension and run the suite on bpy $(BPY_42) and $(BPY_50)"
+	@echo "make extension  build and validate dist/stunt_double-*.zip"
+	@echo "make bench      print speed ratios"
+
+$(VENV)/bpy42/.ready:
+	$(PYTHON) -m venv $(VENV)/bpy42
+	$(PY42) -m pip install --quiet --disable-pip-version-check "bpy==$(BPY_42)" "numpy==$(NUMPY)" \
+		"mujoco-core==$(MUJOCO)" pytest
+	touch $@
+
+$(VENV)/bpy50/.ready:
+	$(PYTHON) -m venv $(VENV)/bpy50
+	$(PY50) -m pip install --quiet --disable-pip-version-check "bpy==$(BPY_50)" "numpy==$(NUMPY)" \
+		"mujoco-core==$(MUJOCO)" pytest
+	touch $@
+
+venv: $(VENV)/bpy42/.ready $(VENV)/bpy50/.ready
+
+dist/.built: $(VENV)/bpy50/.ready $(SOURCES)
+	$(PY50) tools/build_extension.py --blender-python $(PY50) --output-dir dist
+	touch $@
+
+extension: dist/.built
+
+test-42: $(VENV)/bpy42/.ready dist/.built
+	cd tests && STUNT_DOUBLE_DIST=$(CURDIR)/dist ../$(PY42) -m pytest $(PYTEST_ARGS) .
+
+test-50: $(VENV)/bpy50/.ready dist/.built
+	cd tests && STUNT_DOUBLE_DIST=$(CURDIR)/dist ../$(PY50) -m pytest $(PYTEST_ARGS) .
+
+test: test-42 test-50
+
+demo: $(VENV)/bpy50/.ready dist/.built
+	$(PY50) tools/demo.py --dist dist --output out/demo.blend $(if $(BVH),--bvh "$(BVH)")
+
+bench: $(VENV)/bpy50/.ready dist/.built
+	$(PY50) tools/bench.py --dist dist
+
+clean:
+	rm -rf dist wheels out .pytest_cache tests/.pytest_cache
