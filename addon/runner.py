@@ -97,6 +97,8 @@ class SimulationJob:
                 "foot_penetration_mm": run.report.foot_penetration * 1000,
                 "foot_penetration_clean_mm": run.report.foot_penetration_clean * 1000,
                 "glitch_frames": [float(f) for f in run.report.glitch_frames],
+                "root_bone": self.rig.skeleton.names[0], "floor_height": float(self.sim.h.floor_height),
+                "root_height_start": run.report.root_height_start, "root_height_end": run.report.root_height_end,
                 "settings": {k: (float(v) if not isinstance(v, bool) else int(v)) for k, v in vars(s).items()}}
         action, _, _ = bake.write_bake(obj, self.rig, frames, channels, s.blend_in, s.blend_out, meta)
         self.timings["bake"] = time.perf_counter() - t

@@ -1,0 +1,57 @@
+"""Every shared clip, unperturbed, flat ground, default settings, through the
+installed add-on's Simulate Range: the bake tracks the capture."""
+from __future__ import annotations
+
+import re
+
+import bpy
+import numpy as np
+import pytest
+from blend_helpers import bone_heads, clip_range, import_bvh
+from conftest import DATA
+
+CLIPS = sorted(p.relative_to(DATA).as_posix() for p in (DATA / "bvh").glob("*/*.bvh")) if DATA.is_dir() else ["missing"]
+GLITCH_MARGIN_S = 0.5
+
+
+def simulated_bones(action, iter_fcurves) -> list[str]:
+    names = []
+    for fc in iter_fcurves(action):
+        m = re.match(r'pose\.bones\["(.+)"\]', fc.data_path)
+        if m and m.group(1) not in names:
+            names.append(m.group(1))
+    return names
+
+
+@pytest.mark.parametrize("clip", CLIPS)
+def test_bake_tracks_capture(empty_file, shared_data, addon, clip):
+    obj = import_bvh(shared_data / clip)
+    start, end = clip_range(obj)
+    frames = np.arange(start, end + 1)
+    before = bone_heads(obj, frames)
+
+    assert bpy.ops.stunt_double.simulate_range(frame_start=start, frame_end=end) == {"FINISHED"}
+
+    after = bone_heads(obj, frames)
+    track = obj.animation_data.nla_tracks["Stunt Double"]
+    strip = track.strips[0]
+    meta = strip.action["stunt_double"].to_dict()
+    names = simulated_bones(strip.action, addon.addon.action_io.iter_fcurves)
+    index = [obj.pose.bones.find(n) for n in names]
+    fps = bpy.context.scene.render.fps / bpy.context.scene.render.fps_base
+    inside = (frames >= start + strip.blend_in) & (frames <= end - strip.blend_out)
+    err = np.linalg.norm(after[:, index] - before[:, index], axis=2)[inside]
+    near = np.zeros(len(frames), dtype=bool)
+    for g in meta["glitch_frames"]:
+        near |= np.abs(frames - g) <= GLITCH_MARGIN_S * fps
+    clean = err[~near[inside]]
+    print(f"{clip}: {len(names)} bones, {end - start} frames: mean {err.mean() * 1000:.2f} mm, "
+          f"max {err.max() * 1000:.1f} mm, max away from {len(meta['glitch_frames'])} capture glitches "
+          f"{clean.max() * 1000:.1f} mm, deepest foot {meta['foot_penetration_clean_mm']:.1f} mm "
+          f"({meta['foot_penetration_mm']:.1f} mm incl. glitches)")
+    assert len(names) >= 20
+    assert err.mean() <= 0.010
+    assert clean.max() <= 0.060
+    assert meta["foot_penetration_clean_mm"] <= 10.0
+    # The sim's own metric agrees with what Blender now plays.
+    assert abs(meta["mean_error_mm"] - err.mean() * 1000) < 1.0
