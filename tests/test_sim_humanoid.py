@@ -1,0 +1,232 @@
+"""sim/humanoid.py: the MuJoCo model built from a skeleton (mass, collisions, floor, MJCF, validation)."""
+from __future__ import annotations
+
+import itertools
+
+import mujoco
+import numpy as np
+import pytest
+
+from sim_fixtures import (NAMINGS, capture_from_clip, clip_capture, errors, humanoid, prepare, set_reference_pose,
+                          sim, synth_bvh)
+
+# de Leva (1996) male segment masses, percent of body mass (per side for the limbs).
+DE_LEVA = {
+    "thigh": 14.16, "shank": 4.33, "foot": 1.37, "upper_arm": 2.71, "forearm": 1.62, "hand": 0.61,
+    "head_neck": 6.94, "trunk": 43.46,
+}
+SEGMENT_GROUP = {
+    "thigh": "thigh", "shin": "shank", "foot": "foot", "toe": "foot", "upper_arm": "upper_arm",
+    "forearm": "forearm", "hand": "hand", "finger": "hand", "head": "head_neck", "neck": "head_neck",
+    "pelvis": "trunk", "spine": "trunk", "chest": "trunk", "clavicle": "trunk", "other": "trunk",
+}
+PAIRED = {"thigh", "shank", "foot", "upper_arm", "forearm", "hand"}
+
+
+@pytest.fixture(scope="module")
+def walk_sim():
+    return prepare(clip_capture("walk", "unity"))
+
+
+def _mass_percent_by_role(s) -> dict[str, float]:
+    """Percent of body mass per de Leva group, from the canonical synth roles (not from the model's own labels)."""
+    role_group = {
+        "hips": "trunk", "spine": "trunk", "chest": "trunk", "upper_chest": "trunk", "neck": "head_neck",
+        "head": "head_neck", "shoulder": "trunk", "upper_arm": "upper_arm", "lower_arm": "forearm", "hand": "hand",
+        "upper_leg": "thigh", "lower_leg": "shank", "foot": "foot", "toes": "foot",
+    }
+    out: dict[str, float] = {}
+    for role, m in zip(synth_bvh.ROLES, s.h.masses):
+        side, _, part = role.partition("_")
+        key = role_group[part] + "_" + side[0] if side in ("left", "right") else role_group[role]
+        out[key] = out.get(key, 0.0) + 100.0 * m / s.settings.body_mass
+    return out
+
+
+@pytest.mark.parametrize("body_mass", [70.0, 52.5, 110.0])
+def test_masses_sum_to_body_mass(body_mass):
+    s = prepare(clip_capture("walk", "unity"), body_mass=body_mass)
+    assert s.h.total_mass == pytest.approx(body_mass, rel=1e-9)
+    root_body = s.h.body_ids[0]
+    assert s.model.body_subtreemass[root_body] == pytest.approx(body_mass, rel=1e-6)
+    assert np.all(s.h.masses > 0)
+
+
+def _check_de_leva(s, naming):
+    pct = _mass_percent_by_role(s)
+    problems = []
+    for group, expected in DE_LEVA.items():
+        keys = [f"{group}_l", f"{group}_r"] if group in PAIRED else [group]
+        for key in keys:
+            got = pct.get(key, 0.0)
+            # Within 10 % of the table value, or 0.3 percentage points for the small segments.
+            if abs(got - expected) > max(0.1 * expected, 0.3):
+                problems.append(f"{key}: {got:.2f} % (de Leva {expected} %)")
+    assert not problems, f"{naming}: " + "; ".join(problems)
+
+
+@pytest.mark.parametrize("naming", [n for n in NAMINGS if n != "unknown"])
+def test_mass_fractions_de_leva(naming):
+    _check_de_leva(prepare(clip_capture("walk", naming)), naming)
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="sim bug: unnamed limbs get the wrong sides (body_parts._side_axis), so both arms share "
+                          "one side's mass pool and the legs swap pools")
+def test_mass_fractions_de_leva_unknown_naming():
+    _check_de_leva(prepare(clip_capture("walk", "unknown")), "unknown")
+
+
+def test_no_self_collision(walk_sim):
+    s = walk_sim
+    m = s.model
+    floor = s.h.floor_geom
+    body_geoms = [g for g in range(m.ngeom) if g != floor]
+    # Static: no pair of the humanoid's own geoms passes MuJoCo's contype/conaffinity test.
+    for a, b in itertools.combinations(body_geoms, 2):
+        assert not ((m.geom_contype[a] & m.geom_conaffinity[b]) or (m.geom_contype[b] & m.geom_conaffinity[a])), \
+            (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, a), mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, b))
+    # ... while every one of them can touch the floor.
+    for g in body_geoms:
+        assert (m.geom_contype[g] & m.geom_conaffinity[floor]) or (m.geom_contype[floor] & m.geom_conaffinity[g])
+
+    # Dynamic: posed along the clips, the contacts MuJoCo finds all involve the floor. The same poses with
+    # collisions forced on between all geoms do overlap (the trunk capsules, shoulders, neck), so the
+    # check would see a self-collision if the bits allowed one.
+    def self_pairs(s, model, data, steps):
+        pairs = set()
+        for k in steps:
+            set_reference_pose(s, k)
+            data.qpos[:] = s.data.qpos
+            mujoco.mj_forward(model, data)
+            for c in data.contact[: data.ncon]:
+                if floor not in (c.geom1, c.geom2):
+                    pairs.add((int(c.geom1), int(c.geom2)))
+        return pairs
+
+    for motion in ("walk", "run", "jump"):
+        sm = s if motion == "walk" else prepare(clip_capture(motion, "unity"))
+        steps = range(0, sm.ref.steps + 1, 5)
+        assert self_pairs(sm, sm.model, mujoco.MjData(sm.model), steps) == set(), motion
+        forced = mujoco.MjModel.from_xml_string(sm.h.to_xml())
+        forced.geom_contype[:] = 1
+        forced.geom_conaffinity[:] = 1
+        forced.body_contype[:] = 1
+        forced.body_conaffinity[:] = 1
+        assert len(self_pairs(sm, forced, mujoco.MjData(forced), steps[:5])) > 0, "sensitivity check"
+
+
+def _lowest_point(model, data, g) -> float:
+    """Independent of humanoid._geom_bottom: corners of boxes, end spheres of capsules."""
+    pos = data.geom_xpos[g]
+    R = data.geom_xmat[g].reshape(3, 3)
+    size = model.geom_size[g]
+    kind = model.geom_type[g]
+    if kind == mujoco.mjtGeom.mjGEOM_BOX:
+        corners = np.array(list(itertools.product(*[(-s, s) for s in size])))
+        return float((pos + corners @ R.T)[:, 2].min())
+    if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
+        ends = pos + np.outer([-1, 1], R[:, 2] * size[1])
+        return float(ends[:, 2].min() - size[0])
+    return float(pos[2] - size[0])
+
+
+@pytest.mark.parametrize("motion", ["walk", "jump"])
+def test_floor_at_lowest_foot_point(motion, walk_sim):
+    s = walk_sim if motion == "walk" else prepare(clip_capture(motion, "unity"))
+    m, d = s.model, s.data
+    foot_bones = {int(s.h.body_ids[i]) for i, p in enumerate(s.h.parts) if p.segment in ("foot", "toe")}
+    assert len(foot_bones) == 4
+    foot_geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] in foot_bones]
+    assert sorted(foot_geoms) == sorted(s.h.foot_geoms.tolist())
+    lowest = np.inf
+    for k in range(s.ref.steps + 1):
+        set_reference_pose(s, k)
+        lowest = min(lowest, min(_lowest_point(m, d, g) for g in foot_geoms))
+    assert abs(s.h.floor_height - lowest) < 1e-3
+    assert m.geom_pos[s.h.floor_geom][2] == pytest.approx(s.h.floor_height, abs=1e-12)
+    # The synth feet stand on BVH y = 0; the model's soles may reach a little lower but not much.
+    assert abs(s.h.floor_height) < 0.03
+    # No foot geometry is below the floor at any reference step (by construction), and some touch it.
+    assert lowest >= s.h.floor_height - 1e-3
+
+
+def test_mjcf_round_trip(walk_sim, tmp_path):
+    s = walk_sim
+    path = tmp_path / "stunt_double.xml"
+    path.write_text(s.h.to_xml())
+    loaded = mujoco.MjModel.from_xml_path(str(path))
+    m = s.model
+    for attr in ("nbody", "njnt", "ngeom", "nq", "nv", "nu", "nmocap"):
+        assert getattr(loaded, attr) == getattr(m, attr), attr
+    np.testing.assert_allclose(loaded.body_mass, m.body_mass, rtol=1e-6)
+    np.testing.assert_allclose(loaded.geom_size, m.geom_size, atol=1e-6)  # MJCF keeps ~7 digits
+    np.testing.assert_array_equal(loaded.jnt_type, m.jnt_type)
+    assert loaded.geom_pos[s.h.floor_geom][2] == pytest.approx(s.h.floor_height, abs=1e-6)
+
+
+def test_model_structure(walk_sim):
+    s = walk_sim
+    m, h = s.model, s.h
+    n = len(h.skeleton)
+    assert len(h.body_ids) == n and len(set(h.body_ids.tolist())) == n
+    assert m.jnt_type[0] == mujoco.mjtJoint.mjJNT_FREE
+    assert np.all(m.jnt_type[h.joint_ids] == mujoco.mjtJoint.mjJNT_BALL)
+    assert m.nq == 7 + 4 * (n - 1) and m.nv == 6 + 3 * (n - 1)
+    assert m.nu == 6 and m.nmocap == 1
+    assert m.opt.timestep == pytest.approx(s.settings.control_dt / s.settings.substeps)
+    # Bodies follow the skeleton's tree.
+    for i in range(1, n):
+        assert m.body_parentid[h.body_ids[i]] == h.body_ids[h.skeleton.parents[i]]
+    assert 1.6 < h.figure_height < 2.0
+
+
+def test_implausible_height_raises_with_scale_hint():
+    clip = synth_bvh.generate("walk", duration=1.0, naming="unity", units=100.0)
+    cap = capture_from_clip(clip, scale=1.0)   # centimetres read as metres: a 175 m figure
+    with pytest.raises(errors.InvalidSkeleton, match="Scale") as info:
+        prepare(cap)
+    assert "0.01" in str(info.value)
+    # The same clip at the right scale is fine.
+    prepare(capture_from_clip(clip, scale=0.01))
+
+
+def test_tiny_figure_raises():
+    clip = synth_bvh.generate("idle", duration=1.0, naming="unity")
+    with pytest.raises(errors.InvalidSkeleton, match="Scale the armature up"):
+        prepare(capture_from_clip(clip, scale=0.05))
+
+
+def test_zero_length_bone_raises_naming_it():
+    cap = clip_capture("walk", "unity", duration=1.0)
+    sk = cap.skeleton
+    i = sk.index["Hand_L"]
+    tails = sk.tails.copy()
+    tails[i] = sk.heads[i]
+    bad = sim.Skeleton(names=sk.names, parents=sk.parents, heads=sk.heads, tails=tails,
+                       rest_rotations=sk.rest_rotations)
+    with pytest.raises(errors.InvalidSkeleton, match="Hand_L") as info:
+        prepare(cap.__class__(bad, *cap.args()[1:]))
+    assert "Hand_R" not in str(info.value)
+
+
+@pytest.mark.parametrize("change", ["parent_after_child", "two_roots", "shape"])
+def test_skeleton_validation(change):
+    sk = clip_capture("walk", "unity", duration=1.0).skeleton
+    parents, heads = sk.parents.copy(), sk.heads
+    if change == "parent_after_child":
+        parents[3] = 5
+    elif change == "two_roots":
+        parents[14] = -1
+    else:
+        heads = heads[:-1]
+    with pytest.raises(errors.InvalidSkeleton):
+        sim.Skeleton(names=sk.names, parents=parents, heads=heads, tails=sk.tails, rest_rotations=sk.rest_rotations)
+
+
+def test_humanoid_needs_two_bones():
+    sk = clip_capture("walk", "unity", duration=1.0).skeleton.subset([0])
+    F = 5
+    with pytest.raises(errors.InvalidSkeleton, match="two"):
+        humanoid.build_humanoid(sk, np.broadcast_to(sk.rest_rotations, (F, 1, 3, 3)),
+                                np.broadcast_to(sk.heads, (F, 1, 3)), np.zeros((F, 0, 4)), np.zeros((F, 7)))
