@@ -7,8 +7,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from sim_fixtures import (NAMINGS, capture_from_clip, clip_capture, errors, humanoid, prepare, set_reference_pose,
-                          sim, synth_bvh)
+from sim_fixtures import (NAMINGS, Y_UP_TO_Z_UP, capture_from_clip, clip_capture, errors, humanoid,
+                          kinematic_replay_error, prepare, set_reference_pose, sim, synth_bvh)
 
 # de Leva (1996) male segment masses, percent of body mass (per side for the limbs).
 DE_LEVA = {
@@ -230,3 +230,36 @@ def test_humanoid_needs_two_bones():
     with pytest.raises(errors.InvalidSkeleton, match="two"):
         humanoid.build_humanoid(sk, np.broadcast_to(sk.rest_rotations, (F, 1, 3, 3)),
                                 np.broadcast_to(sk.heads, (F, 1, 3)), np.zeros((F, 0, 4)), np.zeros((F, 7)))
+
+
+# -- the capture fixture itself (if these fail, the other tests measure the fixture, not the sim) ------
+
+@pytest.mark.parametrize("naming", NAMINGS)
+def test_fixture_matches_bvh_forward_kinematics(naming):
+    cap = clip_capture("run", naming)
+    fk = synth_bvh.forward_kinematics(cap.clip)
+    joints = np.stack([fk[n] for n in cap.clip.names], axis=1)
+    np.testing.assert_allclose(cap.world_heads, joints @ Y_UP_TO_Z_UP.T, atol=1e-12)
+    # Each bone's +Y runs from its head to its tail in every frame (tail = first child or end site).
+    sk = cap.skeleton
+    y = cap.world_rot[:, :, :, 1]
+    for i in range(len(sk)):
+        kids = sk.children(i)
+        tail = (cap.world_heads[:, kids[0]] if kids else
+                fk[f"{sk.names[i]}_end"] @ Y_UP_TO_Z_UP.T)
+        np.testing.assert_allclose(cap.world_heads[:, i] + sk.lengths[i] * y[:, i], tail, atol=1e-9)
+    # Rotations are proper and the rest frames too.
+    np.testing.assert_allclose(np.linalg.det(cap.world_rot), 1.0, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.det(sk.rest_rotations), 1.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("naming,motion", [("unity", "walk"), ("unknown", "run"), ("rigify", "jump"),
+                                           ("mixamo", "idle")])
+def test_kinematic_replay(naming, motion):
+    """The model posed at the reference puts every bone head on the capture: exactly at sample-aligned steps,
+    within interpolation (slerp vs lerp) in between."""
+    s = prepare(clip_capture(motion, naming))
+    err = kinematic_replay_error(s)
+    assert err[::10].max() < 1e-9      # 100 Hz steps 0, 10, 20 ... are the 30 fps samples 0, 3, 6 ...
+    assert err.mean() < 1.5e-3
+    assert err.max() < 0.03
