@@ -1,9 +1,52 @@
-bl_info = {"name": "Stunt Double", "blender": (3, 4, 0), "category": "Animation"}
+"""Stunt Double: simulate an armature's motion capture with a MuJoCo humanoid and bake it onto the NLA.
+
+Installed as an extension (Blender 4.2+) this package lives at
+``bl_ext.<repository>.stunt_double``; it also loads as a legacy add-on
+(``bl_info``), so everything inside uses relative imports and 4.2+ APIs are
+feature-checked.
+"""
+
+bl_info = {
+    "name": "Stunt Double",
+    "author": "Stunt Double developers",
+    "version": (0, 1, 0),
+    "blender": (3, 4, 0),
+    "location": "View3D > Sidebar > Stunt Double",
+    "description": "Simulate an armature's motion capture with a MuJoCo physics humanoid and bake the "
+                   "result onto an NLA track",
+    "category": "Animation",
+}
+
+# Submodules are imported on register(), so importing this package (e.g. a test runner
+# collecting the repository) needs neither bpy nor mujoco.
+_cli_handle = None
+
+
+def _modules():
+    from . import operators, panels
+    from .addon import properties
+
+    return (properties, operators, panels)
 
 
 def register():
-    pass
+    global _cli_handle
+    import bpy
+
+    from .addon import cli
+
+    for module in _modules():
+        module.register()
+    if hasattr(bpy.utils, "register_cli_command"):  # Blender 4.2+
+        _cli_handle = bpy.utils.register_cli_command("stunt_double", cli.execute)
 
 
 def unregister():
-    pass
+    global _cli_handle
+    import bpy
+
+    if _cli_handle is not None:
+        bpy.utils.unregister_cli_command(_cli_handle)
+        _cli_handle = None
+    for module in reversed(_modules()):
+        module.unregister()

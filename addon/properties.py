@@ -4,8 +4,10 @@ The simulation settings are animatable (the Blender default for PropertyGroup
 properties), the result fields are written by ``runner.SimulationJob.finish``
 and are not. Hard limits match ``sim.settings.SimSettings`` so the UI can never
 produce a value the core rejects; soft limits keep the sliders in a useful span.
+
+(No ``from __future__ import annotations`` here: older Blenders need the
+property annotations as objects, not strings.)
 """
-from __future__ import annotations
 
 import bpy
 from bpy.props import BoolProperty, FloatProperty, IntProperty, IntVectorProperty, PointerProperty

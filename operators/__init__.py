@@ -1,1 +1,18 @@
 """Operators: thin wrappers over addon/ functions."""
+from __future__ import annotations
+
+import bpy
+
+from . import clear, export_mjcf, simulate
+
+CLASSES = (*simulate.CLASSES, *clear.CLASSES, *export_mjcf.CLASSES)
+
+
+def register() -> None:
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+
+
+def unregister() -> None:
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)

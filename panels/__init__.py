@@ -1,1 +1,18 @@
 """Sidebar panels."""
+from __future__ import annotations
+
+import bpy
+
+from . import sidebar
+
+CLASSES = sidebar.CLASSES
+
+
+def register() -> None:
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+
+
+def unregister() -> None:
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)

@@ -1,0 +1,211 @@
+"""Headless batch command (Blender 4.2+)::
+
+    blender -b shot.blend -c stunt_double simulate --armature NAME --start 1 --end 120 \\
+        [--joint-strength 0.8] [--no-root-actuator] [--blend-in 5] [--blend-out 5] \\
+        [--body-mass 80] [--joint-stiffness 12] [--root-stiffness 4] [--output out.blend]
+
+Overrides are stored on the armature's Stunt Double settings (so the file
+remembers what was baked), the simulation runs with progress on stdout, and the
+file is saved to ``--output`` or, without it, in place. Exit codes: 0 success,
+2 bad arguments, 1 simulation or save failure; errors are one line on stderr
+prefixed ``stunt_double: error: ``.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import types
+
+import bpy
+
+from ..sim.errors import InvalidRange, InvalidSetting, StuntDoubleError
+from . import runner
+
+PROG = "blender -c stunt_double"
+_ERROR = "stunt_double: error: "
+
+# Command-line option -> Object.stunt_double property.
+_OVERRIDES = {
+    "body_mass": "body_mass",
+    "joint_stiffness": "joint_stiffness",
+    "root_stiffness": "root_stiffness",
+    "joint_strength": "joint_strength",
+    "blend_in": "blend_in",
+    "blend_out": "blend_out",
+}
+_SETTING_FIELDS = ("body_mass", "joint_stiffness", "joint_damping", "root_stiffness", "root_damping",
+                   "use_root_actuator", "joint_strength", "friction", "blend_in", "blend_out")
+
+
+class _Exit(Exception):
+    def __init__(self, status: int, message: str | None = None) -> None:
+        super().__init__(message)
+        self.status = status
+        self.message = message
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that returns instead of calling sys.exit (this runs inside Blender)."""
+
+    def error(self, message):
+        self.print_usage(sys.stderr)
+        raise _Exit(2, message)
+
+    def exit(self, status=0, message=None):
+        if message:
+            sys.stderr.write(message)
+        raise _Exit(status)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog=PROG,
+        description="Stunt Double batch commands: simulate an armature's motion capture with a MuJoCo "
+                    "humanoid and bake it onto a \"Stunt Double\" NLA track.",
+        epilog="Example: blender -b shot.blend -c stunt_double simulate --armature Hero --start 1 --end 120 "
+               "--output shot_sim.blend",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sim = sub.add_parser(
+        "simulate", help="simulate a frame range and bake it, then save the file",
+        description="Simulate the armature over a frame range, bake the result onto its \"Stunt Double\" NLA "
+                    "track and save the .blend (to --output, else in place). Settings not given on the "
+                    "command line come from the armature's saved Stunt Double settings.",
+    )
+    sim.add_argument("--armature", metavar="NAME",
+                     help="armature object to simulate (optional if the file has exactly one armature)")
+    sim.add_argument("--start", type=int, metavar="S",
+                     help="first frame (default: the armature's custom range, else preview/scene range)")
+    sim.add_argument("--end", type=int, metavar="E", help="last frame (default: as for --start)")
+    sim.add_argument("--body-mass", type=float, metavar="KG", help="total body mass in kg")
+    sim.add_argument("--joint-stiffness", type=float, metavar="HZ", help="joint servo natural frequency in Hz")
+    sim.add_argument("--root-stiffness", type=float, metavar="HZ", help="root actuator natural frequency in Hz")
+    sim.add_argument("--joint-strength", type=float, metavar="X",
+                     help="multiplier on all servo gains; 0 makes a limp ragdoll")
+    sim.add_argument("--no-root-actuator", dest="use_root_actuator", action="store_false", default=None,
+                     help="don't steer the hips towards the capture (balance from the joints only)")
+    sim.add_argument("--blend-in", type=float, metavar="N", help="frames over which the bake fades in")
+    sim.add_argument("--blend-out", type=float, metavar="N", help="frames over which the bake fades out")
+    sim.add_argument("--output", metavar="PATH",
+                     help="save to this .blend (default: save the opened file in place)")
+    return parser
+
+
+def _fail(status: int, message: str) -> int:
+    print(_ERROR + message, file=sys.stderr, flush=True)
+    return status
+
+
+def _find_armature(name: str | None):
+    armatures = sorted(o.name for o in bpy.data.objects if o.type == 'ARMATURE')
+    listing = ", ".join(repr(n) for n in armatures) or "none"
+    if name is None:
+        if len(armatures) == 1:
+            return bpy.data.objects[armatures[0]]
+        raise _Exit(2, f"--armature is required when the file does not have exactly one armature "
+                       f"(armatures in the file: {listing})")
+    obj = bpy.data.objects.get(name)
+    if obj is None or obj.type != 'ARMATURE':
+        what = "is not an armature" if obj is not None else "not found"
+        raise _Exit(2, f"armature {name!r} {what} (armatures in the file: {listing})")
+    return obj
+
+
+def _scene_for(obj):
+    scene = bpy.context.scene
+    if scene is not None and obj.name in scene.objects:
+        return scene
+    for candidate in bpy.data.scenes:
+        if obj.name in candidate.objects:
+            return candidate
+    raise _Exit(2, f"armature {obj.name!r} is not in any scene")
+
+
+def _overrides(args) -> dict:
+    values = {prop: getattr(args, opt) for opt, prop in _OVERRIDES.items() if getattr(args, opt) is not None}
+    if args.use_root_actuator is not None:
+        values["use_root_actuator"] = args.use_root_actuator
+    return values
+
+
+def _run(args) -> int:
+    obj = _find_armature(args.armature)
+    scene = _scene_for(obj)
+    props = obj.stunt_double
+
+    if args.output:
+        output = os.path.abspath(os.path.expanduser(args.output))
+        folder = os.path.dirname(output)
+        if not os.path.isdir(folder):
+            raise _Exit(2, f"--output {args.output}: the folder {folder} does not exist")
+    elif bpy.data.filepath:
+        output = bpy.data.filepath
+    else:
+        raise _Exit(2, "the file has never been saved, so it cannot be saved in place: pass --output PATH")
+
+    start, end = runner.resolve_range(scene, props)
+    if args.start is not None:
+        start = args.start
+    if args.end is not None:
+        end = args.end
+    if end <= start:
+        raise _Exit(2, f"the range {start}-{end} is empty: --end must come after --start")
+
+    # Validate the merged settings before touching the object (bpy would silently clamp).
+    overrides = _overrides(args)
+    merged = types.SimpleNamespace(**{f: getattr(props, f) for f in _SETTING_FIELDS})
+    for key, value in overrides.items():
+        setattr(merged, key, value)
+    try:
+        settings = runner.settings_from_props(merged)
+    except InvalidSetting as ex:
+        raise _Exit(2, str(ex)) from None
+
+    try:
+        runner.simulate(scene, obj, start, end, settings, report=lambda m: print(m, flush=True))
+    except InvalidRange as ex:
+        raise _Exit(2, str(ex)) from None
+    except StuntDoubleError as ex:
+        raise _Exit(1, str(ex)) from None
+
+    # Only now (the bake succeeded) store the overrides, so the saved settings match the bake
+    # and a failed run leaves the object as it was.
+    for key, value in overrides.items():
+        setattr(props, key, value)
+    if args.start is not None or args.end is not None:
+        props.use_custom_range = True
+        props.frame_start, props.frame_end = start, end
+
+    try:
+        bpy.ops.wm.save_as_mainfile(filepath=output, copy=False)
+    except RuntimeError as ex:
+        raise _Exit(1, f"saving {output} failed: {str(ex).strip()}") from None
+    print(f"Stunt Double: saved {output}", flush=True)
+    return 0
+
+
+def main(argv: list[str]) -> int:
+    """Run the command line ``argv`` (the arguments after ``-c stunt_double``); returns the exit code."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(list(argv))
+        if args.command is None:
+            parser.print_help(sys.stderr)
+            raise _Exit(2, "no command given; use 'simulate' (see --help)")
+        return _run(args)
+    except _Exit as ex:
+        if ex.message:
+            return _fail(ex.status, ex.message)
+        return ex.status
+
+
+def execute(argv: list[str]) -> int:
+    """Entry point for ``bpy.utils.register_cli_command``."""
+    try:
+        return main(argv)
+    except Exception as ex:  # an exit code beats a traceback for batch pipelines
+        import traceback
+
+        traceback.print_exc()
+        return _fail(1, f"unexpected failure: {ex}")

@@ -1,0 +1,44 @@
+"""Clear Simulation: remove the baked result and give the capture its place back."""
+from __future__ import annotations
+
+import bpy
+
+from ..addon import bake
+from ..sim.errors import StuntDoubleError
+from .simulate import check_editable, poll_active_object
+
+
+class STUNT_DOUBLE_OT_clear(bpy.types.Operator):
+    """Remove the "Stunt Double" NLA track and its baked action from the active object and make \
+the original capture action active again"""
+
+    bl_idname = "stunt_double.clear"
+    bl_label = "Clear Simulation"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        return poll_active_object(cls, context)
+
+    def execute(self, context):
+        obj = context.active_object
+        try:
+            check_editable(obj)
+        except StuntDoubleError as ex:
+            self.report({'ERROR'}, str(ex))
+            return {'CANCELLED'}
+        removed = bake.clear(obj)
+        props = obj.stunt_double
+        stale = props.has_result
+        props.has_result = False
+        if removed:
+            self.report({'INFO'}, f"Removed the Stunt Double result from '{obj.name}'")
+            return {'FINISHED'}
+        if stale:
+            self.report({'INFO'}, f"'{obj.name}' had no Stunt Double track left; reset its last-run info")
+            return {'FINISHED'}
+        self.report({'INFO'}, f"'{obj.name}' has no Stunt Double result to clear")
+        return {'CANCELLED'}  # nothing changed: no undo step
+
+
+CLASSES = (STUNT_DOUBLE_OT_clear,)

@@ -1,0 +1,145 @@
+"""3D viewport sidebar tab "Stunt Double": settings, actions and the last run.
+
+Drawing never raises: anything unexpected is shown as a label instead of
+breaking the sidebar.
+"""
+from __future__ import annotations
+
+import bpy
+
+from ..addon import runner
+from ..operators.clear import STUNT_DOUBLE_OT_clear
+from ..operators.export_mjcf import STUNT_DOUBLE_OT_export_mjcf
+from ..operators.simulate import STUNT_DOUBLE_OT_simulate_range
+
+
+def _armature(context):
+    obj = getattr(context, "active_object", None)
+    return obj if obj is not None and obj.type == 'ARMATURE' else None
+
+
+def _safe_draw(layout, draw, *args) -> None:
+    try:
+        draw(layout, *args)
+    except Exception as ex:  # a broken draw would blank the whole tab
+        layout.label(text=f"Stunt Double: {ex}", icon='ERROR')
+
+
+def _range_text(scene, props) -> str:
+    start, end = runner.resolve_range(scene, props)
+    source = "preview range" if scene.use_preview_range else "scene range"
+    return f"Frames {start} - {end} ({source})"
+
+
+class _SidebarPanel:
+    bl_space_type = 'VIEW_3D'
+    bl_region_type = 'UI'
+    bl_category = "Stunt Double"
+
+
+class STUNT_DOUBLE_PT_main(_SidebarPanel, bpy.types.Panel):
+    bl_idname = "STUNT_DOUBLE_PT_main"
+    bl_label = "Stunt Double"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = True  # keyframe dots: the gains are animatable
+        _safe_draw(layout, _draw_main, context)
+
+
+def _draw_main(layout, context) -> None:
+    obj = getattr(context, "active_object", None)
+    if obj is None:
+        layout.label(text="No active object", icon='INFO')
+        layout.label(text="Select the armature carrying the capture")
+        return
+    if obj.type != 'ARMATURE':
+        layout.label(text=f"'{obj.name}' is not an armature", icon='INFO')
+        layout.label(text="Select the armature carrying the capture")
+        if obj.stunt_double.has_result:
+            layout.operator(STUNT_DOUBLE_OT_clear.bl_idname, text="Clear", icon='X')
+        return
+
+    props = obj.stunt_double
+    layout.label(text=obj.name, icon='ARMATURE_DATA')
+
+    col = layout.column(heading="Range", align=True)
+    col.prop(props, "use_custom_range")
+    if props.use_custom_range:
+        col.prop(props, "frame_start")
+        col.prop(props, "frame_end")
+    else:
+        row = layout.row()
+        row.alignment = 'RIGHT'
+        row.label(text=_range_text(context.scene, props))
+
+    layout.separator()
+    layout.prop(props, "body_mass", text="Body Mass (kg)")
+
+    col = layout.column(align=True)
+    col.prop(props, "joint_stiffness", text="Joint Stiffness (Hz)")
+    col.prop(props, "joint_damping", text="Damping Ratio")
+    layout.prop(props, "joint_strength", text="Strength")
+
+    col = layout.column(align=True)
+    col.prop(props, "use_root_actuator")
+    sub = col.column(align=True)
+    sub.active = props.use_root_actuator
+    sub.prop(props, "root_stiffness", text="Root Stiffness (Hz)")
+    sub.prop(props, "root_damping", text="Damping Ratio")
+
+    col = layout.column(align=True)
+    col.prop(props, "blend_in", text="Blend In (frames)")
+    col.prop(props, "blend_out", text="Out")
+
+    # "Advanced" as a collapsible sub-panel whose open state is props.show_advanced.
+    if hasattr(layout, "panel_prop"):  # Blender 4.1+ layout panels
+        header, body = layout.panel_prop(props, "show_advanced")
+        header.label(text="Advanced")
+    else:
+        box = layout.box()
+        box.prop(props, "show_advanced", emboss=False,
+                 icon='TRIA_DOWN' if props.show_advanced else 'TRIA_RIGHT')
+        body = box if props.show_advanced else None
+    if body is not None:
+        body.prop(props, "friction")
+
+    layout.separator()
+    col = layout.column()
+    col.use_property_split = False
+    row = col.row()
+    row.scale_y = 1.6
+    row.operator(STUNT_DOUBLE_OT_simulate_range.bl_idname, text="Simulate Range", icon='PHYSICS')
+    row = col.row(align=True)
+    row.operator(STUNT_DOUBLE_OT_clear.bl_idname, text="Clear", icon='X')
+    row.operator(STUNT_DOUBLE_OT_export_mjcf.bl_idname, text="Export MJCF", icon='EXPORT')
+
+
+class STUNT_DOUBLE_PT_last_run(_SidebarPanel, bpy.types.Panel):
+    bl_idname = "STUNT_DOUBLE_PT_last_run"
+    bl_label = "Last Run"
+    bl_parent_id = "STUNT_DOUBLE_PT_main"
+
+    @classmethod
+    def poll(cls, context):
+        obj = _armature(context)
+        return obj is not None and obj.stunt_double.has_result
+
+    def draw(self, context):
+        _safe_draw(self.layout, _draw_last_run, context)
+
+
+def _draw_last_run(layout, context) -> None:
+    obj = _armature(context)
+    if obj is None:
+        return
+    props = obj.stunt_double
+    col = layout.column(align=True)
+    col.label(text=f"Frames {props.last_range[0]} - {props.last_range[1]}", icon='PREVIEW_RANGE')
+    col.label(text=f"Mean tracking error: {props.last_mean_error:.1f} mm")
+    col.label(text=f"Max tracking error: {props.last_max_error:.1f} mm")
+    col.label(text=f"Time taken: {props.last_seconds:.2f} s", icon='TIME')
+
+
+CLASSES = (STUNT_DOUBLE_PT_main, STUNT_DOUBLE_PT_last_run)
