@@ -124,6 +124,10 @@ def recognise(names: tuple[str, ...], parents: np.ndarray, heads: np.ndarray) ->
     if any(s is None for s in segments):
         _fill_from_topology(segments, sides, parents, children, heads)
 
+    # The spine bone that carries the shoulders and neck is the chest.
+    for i in range(n):
+        if segments[i] == "spine" and any(segments[c] in ("clavicle", "neck", "upper_arm") for c in children[i]):
+            segments[i] = "chest"
     side_axis = _side_axis(heads, parents, segments, sides)
     for i in range(n):
         seg = segments[i] or "other"
@@ -133,12 +137,16 @@ def recognise(names: tuple[str, ...], parents: np.ndarray, heads: np.ndarray) ->
             while p >= 0 and not sides[p] and segments[p] not in ("pelvis", "spine", "chest"):
                 p = int(parents[p])
             sides[i] = sides[p] if p >= 0 and sides[p] else _side_from_position(heads[i], heads[0], side_axis)
-    # A centre bone named "spine" with many children above the arms is the chest.
     return [BonePart(segments[i] or "other", sides[i]) for i in range(n)]
 
 
 def _side_axis(heads: np.ndarray, parents: np.ndarray, segments: list, sides: list) -> np.ndarray:
-    """World direction pointing to the figure's left, from the named sides if any."""
+    """World direction pointing to the figure's left.
+
+    From the named sides if there are any, else from the feet (toes point
+    forward, left = up x forward), else Blender's convention of a figure
+    facing -Y, whose left is +X.
+    """
     left = [heads[i] for i in range(len(heads)) if sides[i] == "L"]
     right = [heads[i] for i in range(len(heads)) if sides[i] == "R"]
     if left and right:
@@ -146,7 +154,15 @@ def _side_axis(heads: np.ndarray, parents: np.ndarray, segments: list, sides: li
         axis[2] = 0.0
         if np.linalg.norm(axis) > 1e-6:
             return axis / np.linalg.norm(axis)
-    return np.array([0.0, 1.0, 0.0])
+    forward = np.zeros(3)
+    for i, seg in enumerate(segments):
+        if seg == "toe" and parents[i] >= 0 and segments[parents[i]] == "foot":
+            forward += heads[i] - heads[parents[i]]
+    forward[2] = 0.0
+    if np.linalg.norm(forward) > 1e-6:
+        left_axis = np.cross([0.0, 0.0, 1.0], forward)
+        return left_axis / np.linalg.norm(left_axis)
+    return np.array([1.0, 0.0, 0.0])
 
 
 def _side_from_position(head: np.ndarray, root: np.ndarray, side_axis: np.ndarray) -> str:

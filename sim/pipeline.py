@@ -26,9 +26,9 @@ def prepare(skeleton: Skeleton, frames: np.ndarray, fps: float, world_rot: np.nd
             frame_start: float, frame_end: float, settings: SimSettings) -> Simulation:
     """Validate, resample and build; the returned simulation has not stepped yet."""
     skeleton.check_lengths()
-    check_height(figure_height(skeleton, np.asarray(world_heads)) + HEAD_TOP)
     reference = Reference.from_samples(skeleton, frames, fps, world_rot, world_heads, frame_start, frame_end,
                                        dt=settings.control_dt)
+    check_height(figure_height(skeleton, reference.world_heads) + HEAD_TOP)
     humanoid = build_humanoid(skeleton, reference.world_rot, reference.world_heads, reference.joint_quats,
                               np.concatenate([reference.root_pos, reference.root_quat], axis=1),
                               body_mass=settings.body_mass, control_dt=settings.control_dt,

@@ -157,7 +157,7 @@ def _glitches(frames: np.ndarray, fps: float, world_rot: np.ndarray, world_heads
         return np.zeros(0)
     q = quat.from_matrix(world_rot)
     dt = np.diff(frames) / fps
-    spin = quat.angle_between(q[:-1], q[1:]).max(axis=1) / dt
+    spin = (quat.angle_between(q[:-1], q[1:]).max(axis=1) if q.shape[1] else np.zeros(len(dt))) / dt
     speed = np.linalg.norm(np.diff(world_heads[:, 0], axis=0), axis=1) / dt
     return frames[:-1][(spin > GLITCH_ANGULAR_SPEED) | (speed > GLITCH_LINEAR_SPEED)]
 

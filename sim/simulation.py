@@ -31,6 +31,7 @@ from .humanoid import Humanoid
 from .reference import Reference
 from .settings import SimSettings
 
+_RESET_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL)
 MAX_SPEED = 200.0   # rad/s or m/s in any dof: nothing human moves this fast
 ProgressCallback = Callable[[float], bool]  # fraction done -> keep going?
 
@@ -169,8 +170,8 @@ class Simulation:
             mujoco.mj_step(m, d, sub)
             self.mj_steps += sub
             self.k += 1
-            if not np.isfinite(d.qacc_warmstart[0]) or d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:
-                self._diverged("non-finite acceleration")
+            if any(d.warning[w].number for w in _RESET_WARNINGS):
+                self._diverged("MuJoCo found non-finite state and reset it")
             if np.abs(d.qvel).max() > MAX_SPEED or not np.all(np.isfinite(d.qpos)):
                 self._diverged("runaway velocity")
             self._record(self.k)

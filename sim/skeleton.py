@@ -94,6 +94,8 @@ class Skeleton:
 
 
 def check_height(height: float) -> None:
+    if not np.isfinite(height):
+        raise InvalidSkeleton("the figure's size is not a finite number; check the armature's transforms")
     if not MIN_HEIGHT <= height <= MAX_HEIGHT:
         hint = ""
         if height > MAX_HEIGHT:

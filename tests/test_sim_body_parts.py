@@ -114,8 +114,6 @@ def test_recognise_segments(recognised):
     assert not wrong, f"{naming}: mis-labelled {wrong}"
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="not implemented: recognise() has the comment 'A centre bone named spine with "
-                                       "many children above the arms is the chest' but no code for it (see report)")
 @pytest.mark.parametrize("naming", ["mixamo", "cmu"])
 def test_recognise_spine_bone_carrying_the_arms_is_chest(naming):
     cap = clip_capture("walk", naming)
@@ -135,8 +133,6 @@ def test_recognise_sides_from_names(naming):
     _check_sides(naming, body_parts.recognise(cap.skeleton.names, cap.skeleton.parents, cap.world_heads[0]))
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="sim bug: body_parts._side_axis falls back to world +Y as the figure's left; "
-                                       "a Blender figure faces -Y, so its left is +X (see report)")
 @pytest.mark.parametrize("motion", ["walk", "idle"])
 def test_recognise_sides_from_topology(motion):
     """Unnamed bones of a Blender-oriented figure (faces -Y, left is +X) get their sides from position."""
@@ -144,7 +140,6 @@ def test_recognise_sides_from_topology(motion):
     _check_sides("unknown", body_parts.recognise(cap.skeleton.names, cap.skeleton.parents, cap.world_heads[0]))
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="sim bug: body_parts._side_axis default (+Y) is not the figure's left")
 def test_recognise_sides_minimal_unnamed_figure():
     names = ("root", "up", "top", "a", "b", "c", "d")
     parents = np.array([-1, 0, 1, 0, 3, 0, 5])

@@ -70,9 +70,6 @@ def test_mass_fractions_de_leva(naming):
     _check_de_leva(prepare(clip_capture("walk", naming)), naming)
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="sim bug: unnamed limbs get the wrong sides (body_parts._side_axis), so both arms share "
-                          "one side's mass pool and the legs swap pools")
 def test_mass_fractions_de_leva_unknown_naming():
     _check_de_leva(prepare(clip_capture("walk", "unknown")), "unknown")
 

@@ -246,8 +246,6 @@ def test_reference_from_synth_clip_matches_capture_at_samples():
     np.testing.assert_allclose(r.root_pos[::10], cap.world_heads[::3, 0][: len(r.heads[::10])], atol=1e-12)
 
 
-@pytest.mark.xfail(strict=True, raises=errors.InvalidSkeleton, reason="sim bug: pipeline.prepare runs check_height before validating the samples, "
-                                       "so NaN heads raise InvalidSkeleton 'the figure is nan m tall' (see report)")
 def test_pipeline_reports_nan_heads_as_invalid_reference():
     cap = clip_capture("walk", "unity", duration=1.0)
     heads = np.array(cap.world_heads)
