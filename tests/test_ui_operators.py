@@ -384,6 +384,26 @@ def test_modal_escape_cancels_cleanly(ext, rig):
     assert op.modal(ctx, _event("TIMER")) == {"CANCELLED"}  # a late tick after cleanup is harmless
 
 
+def test_modal_divergence_reports_once_and_changes_nothing(ext, rig):
+    cls = importlib.import_module(ext + ".operators.simulate").STUNT_DOUBLE_OT_simulate_range
+    rig.stunt_double.joint_stiffness = 40.0
+    rig.stunt_double.joint_damping = 0.0
+    op, ctx = _fake_operator(cls), _fake_context(rig)
+    op.frame_start, op.frame_end = 2, 60
+    before = census()
+    assert op._start_modal(ctx) == {"RUNNING_MODAL"}
+    result, ticks = {"RUNNING_MODAL"}, 0
+    while result == {"RUNNING_MODAL"}:
+        result = op.modal(ctx, _event("TIMER"))
+        ticks += 1
+        assert ticks < 10000
+    assert result == {"CANCELLED"}
+    assert len(op.reports) == 1 and op.reports[0][0] == {"ERROR"}, op.reports
+    assert "diverged at frame" in op.reports[0][1] and "nothing was baked" in op.reports[0][1]
+    assert ctx.window_manager.names()[-2:] == ["event_timer_remove", "progress_end"]
+    assert census() == before
+
+
 def test_modal_start_error_reports_once(ext, rig):
     cls = importlib.import_module(ext + ".operators.simulate").STUNT_DOUBLE_OT_simulate_range
     op, ctx = _fake_operator(cls), _fake_context(rig)
