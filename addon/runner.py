@@ -41,12 +41,24 @@ def settings_from_props(props) -> SimSettings:
 
 
 def resolve_range(scene, props) -> tuple[int, int]:
-    """The object's own range if set, else the preview range if on, else the scene range."""
+    """The object's own range if set, else the preview or scene range clipped to its animation.
+
+    Blender's BVH importer never shortens the scene, so a 90-frame clip often
+    sits in a 1-250 scene; the scene range is a default, not a request.
+    """
     if props.use_custom_range:
         return int(props.frame_start), int(props.frame_end)
     if scene.use_preview_range:
-        return int(scene.frame_preview_start), int(scene.frame_preview_end)
-    return int(scene.frame_start), int(scene.frame_end)
+        start, end = int(scene.frame_preview_start), int(scene.frame_preview_end)
+    else:
+        start, end = int(scene.frame_start), int(scene.frame_end)
+    obj = props.id_data
+    try:
+        lo, hi = rig.animation_range(obj)
+    except (StuntDoubleError, AttributeError):
+        return start, end
+    clipped = max(start, int(np.ceil(lo))), min(end, int(np.floor(hi)))
+    return clipped if clipped[0] < clipped[1] else (start, end)
 
 
 class SimulationJob:
@@ -97,6 +109,7 @@ class SimulationJob:
                 "foot_penetration_mm": run.report.foot_penetration * 1000,
                 "foot_penetration_clean_mm": run.report.foot_penetration_clean * 1000,
                 "glitch_frames": [float(f) for f in run.report.glitch_frames],
+                "small_glitches": _by_bone(self.sim.ref.small_glitches, self.rig.skeleton.names),
                 "root_bone": self.rig.skeleton.names[0], "floor_height": float(self.sim.h.floor_height),
                 "root_height_start": run.report.root_height_start, "root_height_end": run.report.root_height_end,
                 "settings": {k: (float(v) if not isinstance(v, bool) else int(v)) for k, v in vars(s).items()}}
@@ -114,6 +127,14 @@ class SimulationJob:
         props.last_range = (summary.frame_start, summary.frame_end)
         props.has_result = True
         return summary
+
+
+def _by_bone(glitches, names) -> dict:
+    """{bone: [frames]}: ID properties cannot hold mixed lists."""
+    out: dict[str, list[float]] = {}
+    for frame, bone in glitches:
+        out.setdefault(names[bone], []).append(float(frame))
+    return out
 
 
 def _sample_without_previous_bake(scene, obj, frame_start: int, frame_end: int) -> rig.RigSamples:

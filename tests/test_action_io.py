@@ -38,7 +38,7 @@ def _baked_quats():
 
 @pytest.fixture
 def rig():
-    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.wm.read_homefile(use_empty=True)  # keeps the installed add-on enabled
     scene = bpy.context.scene
     arm_data = bpy.data.armatures.new("RigData")
     obj = bpy.data.objects.new("Rig", arm_data)

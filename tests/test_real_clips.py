@@ -44,9 +44,17 @@ def test_bake_tracks_capture(empty_file, shared_data, addon, clip):
     near = np.zeros(len(frames), dtype=bool)
     for g in meta["glitch_frames"]:
         near |= np.abs(frames - g) <= GLITCH_MARGIN_S * fps
-    clean = err[~near[inside]]
+    clean = err.copy()
+    clean[near[inside]] = 0.0
+    for bone, glitch_frames in meta["small_glitches"].items():  # a finger the capture spins: its subtree only
+        sub = [bone] + [b.name for b in obj.data.bones[bone].children_recursive]
+        cols = [k for k, n in enumerate(names) if n in sub]
+        for g in glitch_frames:
+            rows = np.abs(frames[inside] - g) <= GLITCH_MARGIN_S * fps
+            clean[np.ix_(rows, cols)] = 0.0
     print(f"{clip}: {len(names)} bones, {end - start} frames: mean {err.mean() * 1000:.2f} mm, "
           f"max {err.max() * 1000:.1f} mm, max away from {len(meta['glitch_frames'])} capture glitches "
+          f"(+{len(meta['small_glitches'])} finger ones) "
           f"{clean.max() * 1000:.1f} mm, deepest foot {meta['foot_penetration_clean_mm']:.1f} mm "
           f"({meta['foot_penetration_mm']:.1f} mm incl. glitches)")
     assert len(names) >= 20
