@@ -17,6 +17,21 @@ TRACK_NAME = "Stunt Double"
 CAPTURE_TRACK_NAME = "Stunt Double Capture"
 
 
+def affine_inverse(a: np.ndarray) -> np.ndarray:
+    """Inverse of affine 4x4 matrices (..., 4, 4) by the 3x3 adjugate: batched LAPACK is far slower here."""
+    m = a[..., :3, :3]
+    c0 = np.cross(m[..., 1, :], m[..., 2, :])
+    c1 = np.cross(m[..., 2, :], m[..., 0, :])
+    c2 = np.cross(m[..., 0, :], m[..., 1, :])
+    det = np.einsum("...i,...i->...", m[..., 0, :], c0)
+    inv3 = np.stack([c0, c1, c2], axis=-1) / det[..., None, None]
+    out = np.zeros_like(a)
+    out[..., :3, :3] = inv3
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", inv3, a[..., :3, 3])
+    out[..., 3, 3] = 1.0
+    return out
+
+
 def pose_matrices(rig: RigSamples, frames: np.ndarray, sim_heads: np.ndarray, sim_rot: np.ndarray) -> np.ndarray:
     """Armature-space pose matrices of every bone with the simulated bones replaced, (F, nb, 4, 4)."""
     idx = np.searchsorted(rig.frames, frames)
@@ -28,7 +43,7 @@ def pose_matrices(rig: RigSamples, frames: np.ndarray, sim_heads: np.ndarray, si
     world[..., :3, :3] = sim_rot * rig.scale
     world[..., :3, 3] = sim_heads
     world[..., 3, 3] = 1.0
-    sim_arm = np.einsum("fij,fnjk->fnik", np.linalg.inv(objm), world)
+    sim_arm = np.einsum("fij,fnjk->fnik", affine_inverse(objm), world)
 
     new = orig.copy()
     slot = {int(b): n for n, b in enumerate(rig.sim_bones)}
@@ -37,8 +52,8 @@ def pose_matrices(rig: RigSamples, frames: np.ndarray, sim_heads: np.ndarray, si
             new[:, b] = sim_arm[:, slot[b]]
         elif p >= 0 and p != b:
             # A bone we do not simulate keeps its own local motion and follows its parent.
-            rest_rel = np.linalg.inv(rig.rest_local[p]) @ rig.rest_local[b]
-            basis = np.linalg.inv(rest_rel) @ np.linalg.inv(orig[:, p]) @ orig[:, b]
+            rest_rel = affine_inverse(rig.rest_local[p]) @ rig.rest_local[b]
+            basis = affine_inverse(rest_rel) @ affine_inverse(orig[:, p]) @ orig[:, b]
             new[:, b] = new[:, p] @ rest_rel @ basis
     return new
 
@@ -49,18 +64,16 @@ def basis_matrices(rig: RigSamples, pose: np.ndarray, bones: np.ndarray) -> np.n
     for n, b in enumerate(bones):
         p = rig.bone_parents[b]
         if p < 0:
-            out[:, n] = np.linalg.inv(rig.rest_local[b]) @ pose[:, b]
+            out[:, n] = affine_inverse(rig.rest_local[b]) @ pose[:, b]
         else:
-            rest_rel = np.linalg.inv(rig.rest_local[p]) @ rig.rest_local[b]
-            out[:, n] = np.linalg.inv(rest_rel) @ np.linalg.inv(pose[:, p]) @ pose[:, b]
+            rest_rel = affine_inverse(rig.rest_local[p]) @ rig.rest_local[b]
+            out[:, n] = affine_inverse(rest_rel) @ affine_inverse(pose[:, p]) @ pose[:, b]
     return out
 
 
 def channels_for(rig: RigSamples, frames: np.ndarray, basis: np.ndarray) -> list[action_io.Channel]:
     """F-curve channels in each bone's own rotation mode; location on the simulated root only."""
     idx = np.searchsorted(rig.frames, frames)
-    # The original channels' own branch (Euler wraps, quaternion sign), so both blend smoothly.
-    original = basis_matrices(rig, rig.pose_matrices[idx], rig.sim_bones)[..., :3, :3]
     channels: list[action_io.Channel] = []
     for n, b in enumerate(rig.sim_bones):
         name = rig.bone_names[b]
@@ -69,37 +82,19 @@ def channels_for(rig: RigSamples, frames: np.ndarray, basis: np.ndarray) -> list
         rot = rot / np.linalg.norm(rot, axis=1, keepdims=True)  # drop any bone scale
         mode = rig.rotation_modes[b]
         if mode in EULER_ORDERS:
-            ref = _continuous_euler(matrix_to_euler(original[:, n], mode), rig.start_euler[b], mode)
-            values = euler_compatible(matrix_to_euler(rot, mode), ref, mode)
+            # The original channels' own branch (Euler wraps, quaternion sign), so both blend smoothly.
+            values = euler_compatible(matrix_to_euler(rot, mode), rig.pose_euler[idx, b], mode)
             channels += [action_io.Channel(f"{path}.rotation_euler", i, name, values[:, i]) for i in range(3)]
         elif mode == "AXIS_ANGLE":
             values = quat_to_axis_angle(matrix_to_quat(rot))
             channels += [action_io.Channel(f"{path}.rotation_axis_angle", i, name, values[:, i]) for i in range(4)]
         else:
-            ref = _continuous_quat(matrix_to_quat(original[:, n]), rig.start_quat[b])
-            values = quat_compatible(matrix_to_quat(rot), ref)
+            values = quat_compatible(matrix_to_quat(rot), rig.pose_quat[idx, b])
             channels += [action_io.Channel(f"{path}.rotation_quaternion", i, name, values[:, i]) for i in range(4)]
         if n == 0:
             loc = basis[:, n, :3, 3]
             channels += [action_io.Channel(f"{path}.location", i, name, loc[:, i]) for i in range(3)]
     return channels
-
-
-def _continuous_euler(e: np.ndarray, start: np.ndarray, order: str) -> np.ndarray:
-    """Frame-to-frame compatible Euler track beginning on the branch of ``start``."""
-    out = np.empty_like(e)
-    prev = start
-    for f in range(len(e)):
-        prev = out[f] = euler_compatible(e[f], prev, order)
-    return out
-
-
-def _continuous_quat(q: np.ndarray, start: np.ndarray) -> np.ndarray:
-    out = np.empty_like(q)
-    prev = start
-    for f in range(len(q)):
-        prev = out[f] = quat_compatible(q[f], prev)
-    return out
 
 
 def _escape(name: str) -> str:

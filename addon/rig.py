@@ -25,8 +25,8 @@ class RigSamples:
     fps: float
     object_matrices: np.ndarray        # (F, 4, 4) armature world matrix per frame
     pose_matrices: np.ndarray          # (F, nb, 4, 4) pose_bone.matrix (armature space)
-    start_euler: np.ndarray            # (nb, 3) rotation_euler at the first frame, for compatible bakes
-    start_quat: np.ndarray             # (nb, 4) rotation_quaternion at the first frame
+    pose_euler: np.ndarray             # (F, nb, 3) evaluated rotation_euler, the branch a bake must match
+    pose_quat: np.ndarray              # (F, nb, 4) evaluated rotation_quaternion
     sim_bones: np.ndarray              # (n,) indices of simulated bones, parents first
     skeleton: Skeleton                 # simulated bones, rest pose in world metres
     world_rot: np.ndarray              # (F, n, 3, 3) simulated bones' world frames
@@ -121,6 +121,8 @@ def sample_rig(scene, obj, frame_start: int, frame_end: int) -> RigSamples:
     F = len(frames)
     pose = np.empty((F, nb, 4, 4))
     objm = np.empty((F, 4, 4))
+    eul = np.empty((F, nb, 3))
+    qua = np.empty((F, nb, 4))
     current = scene.frame_current, scene.frame_subframe
     count = len(obj.pose.bones)
     buf, buf3, buf4 = np.empty(count * 16), np.empty(count * 3), np.empty(count * 4)
@@ -131,9 +133,10 @@ def sample_rig(scene, obj, frame_start: int, frame_end: int) -> RigSamples:
             objm[i] = np.array(obj.matrix_world)
             obj.pose.bones.foreach_get("matrix", buf)
             pose[i] = buf.reshape(-1, 4, 4).transpose(0, 2, 1)[order]
-            if i == 0:
-                obj.pose.bones.foreach_get("rotation_euler", buf3)
-                obj.pose.bones.foreach_get("rotation_quaternion", buf4)
+            obj.pose.bones.foreach_get("rotation_euler", buf3)
+            eul[i] = buf3.reshape(-1, 3)[order]
+            obj.pose.bones.foreach_get("rotation_quaternion", buf4)
+            qua[i] = buf4.reshape(-1, 4)[order]
     finally:
         scene.frame_set(current[0], subframe=current[1])
     if not np.all(np.isfinite(pose)):
@@ -159,7 +162,7 @@ def sample_rig(scene, obj, frame_start: int, frame_end: int) -> RigSamples:
         object_name=obj.name, bone_names=names, bone_parents=np.array(parents), rest_local=rest_local,
         rotation_modes=tuple(pb.rotation_mode for pb in pose_bones), frames=frames.astype(float),
         fps=scene.render.fps / scene.render.fps_base, object_matrices=objm, pose_matrices=pose,
-        start_euler=buf3.reshape(-1, 3)[order], start_quat=buf4.reshape(-1, 4)[order],
+        pose_euler=eul, pose_quat=qua,
         sim_bones=keep, skeleton=skeleton, world_rot=world[:, :, :3, :3] / scale,
         world_heads=world[:, :, :3, 3], frame_start=int(frame_start), frame_end=int(frame_end), scale=scale,
     )

@@ -17,15 +17,26 @@ def conj(q: np.ndarray) -> np.ndarray:
     return q * np.array([1.0, -1.0, -1.0, -1.0])
 
 
+def _product_tensor() -> np.ndarray:
+    """C with (a*b)_i = sum_jk C_ijk a_j b_k: one einsum per batch of products."""
+    c = np.zeros((4, 4, 4))
+    w, x, y, z = range(4)
+    for i, j, k, sign in [
+        (w, w, w, 1), (w, x, x, -1), (w, y, y, -1), (w, z, z, -1),
+        (x, w, x, 1), (x, x, w, 1), (x, y, z, 1), (x, z, y, -1),
+        (y, w, y, 1), (y, x, z, -1), (y, y, w, 1), (y, z, x, 1),
+        (z, w, z, 1), (z, x, y, 1), (z, y, x, -1), (z, z, w, 1),
+    ]:
+        c[i, j, k] = sign
+    return c
+
+
+_PRODUCT = _product_tensor()
+
+
 def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack([
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    ], axis=-1)
+    a, b = np.broadcast_arrays(np.asarray(a, dtype=float), np.asarray(b, dtype=float))
+    return np.einsum("ijk,...j,...k->...i", _PRODUCT, a, b)
 
 
 def canonical(q: np.ndarray) -> np.ndarray:

@@ -31,7 +31,6 @@ from .humanoid import Humanoid
 from .reference import Reference
 from .settings import SimSettings
 
-_RESET_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL)
 MAX_SPEED = 200.0   # rad/s or m/s in any dof: nothing human moves this fast
 ProgressCallback = Callable[[float], bool]  # fraction done -> keep going?
 
@@ -42,6 +41,7 @@ class SimResult:
     fps: float
     frame_start: float
     qpos: np.ndarray          # (K+1, nq)
+    qvel: np.ndarray          # (K+1, nv)
     body_pos: np.ndarray      # (K+1, n, 3) bone heads, world
     body_quat: np.ndarray     # (K+1, n, 4) bone frames, world
     wall_time: float
@@ -78,6 +78,8 @@ class Gains:
         self.root_kv = sr * 2.0 * settings.root_damping * np.array([total] * 3 + [rot_inertia] * 3) * wr
         self.torque_limit = humanoid.torque_limits
         self.feedforward = s if settings.feedforward else 0.0
+        self.kp2, self.kv2 = self.kp[:, None], self.kv[:, None]
+        self.torque_limit2 = self.torque_limit ** 2
         self.root_feedforward = sr
 
 
@@ -97,12 +99,15 @@ class Simulation:
         K = reference.steps
         n = len(humanoid.skeleton)
         self.qpos = np.zeros((K + 1, self.model.nq))
+        self.qvel = np.zeros((K + 1, self.model.nv))
         self.body_pos = np.zeros((K + 1, n, 3))
         self.body_quat = np.zeros((K + 1, n, 4))
         self._mq = np.zeros(self.model.nv)
         self.targets = IntervalTargets.from_reference(reference, humanoid)
+        self._bind_views()
         self._apply_gains()
         self._set_state(0)
+        self._time0 = self.data.time
         self._record(0)
 
     # -- setup -------------------------------------------------------------
@@ -129,35 +134,72 @@ class Simulation:
     def _record(self, k: int) -> None:
         d = self.data
         self.qpos[k] = d.qpos
-        self.body_pos[k] = d.xpos[self.h.body_ids]
-        self.body_quat[k] = d.xquat[self.h.body_ids]
+        self.qvel[k] = d.qvel
+        self.body_pos[k] = d.xpos[self._bodies]
+        self.body_quat[k] = d.xquat[self._bodies]
+
+    def _expected_time(self, k: int) -> float:
+        return self._time0 + (k * self.h.substeps - 0.5) * self.model.opt.timestep
 
     # -- control -----------------------------------------------------------
     def _set_targets(self, k: int) -> None:
         """Drive toward interval k's targets (step k to k+1), held over its substeps."""
         m, d, h, t, g = self.model, self.data, self.h, self.targets, self.gains
-        q_now = d.qpos[h.joint_qpos]
-        w_now = d.qvel[h.joint_dofs]
-        err = quat.log(quat.mul(quat.conj(q_now), t.joint_quats[k]))
-        kp, kv = g.kp[:, None], g.kv[:, None]
-        drive = kv * (t.joint_angvel[k] - w_now)
+        q_now, w_now = self._joint_qpos(), self._joint_qvel()
+        q_des = t.joint_quats[k]
+        err = _log_relative(q_now, q_des)
+        drive = g.kv2 * (t.joint_angvel[k] - w_now)
         if g.feedforward:
             # Inverse dynamics of the capture: M(q) qacc_d + gravity and Coriolis,
             # with M and the bias as MuJoCo computed them last step.
             mujoco.mj_mulM(m, d, self._mq, t.qacc[k])
             self._mq += d.qfrc_bias
-            drive += g.feedforward * self._mq[h.joint_dofs]
+            drive += g.feedforward * self._mq[self.h.joint_dofs]
         # Scale the whole joint torque (spring, drive and the implicit damping) into the muscle's limit.
-        total = np.linalg.norm(kp * err + drive, axis=1)
-        c = np.minimum(1.0, g.torque_limit / np.maximum(total, 1e-12))[:, None]
-        m.qpos_spring[h.joint_qpos] = quat.mul(q_now, quat.exp(err * c))
-        d.qfrc_applied[h.joint_dofs] = c * drive + kv * w_now
+        tau = g.kp2 * err + drive
+        total2 = np.einsum("ij,ij->i", tau, tau)
+        over = total2 > g.torque_limit2
+        if over.any():
+            c = np.ones(len(total2))
+            c[over] = g.torque_limit[over] / np.sqrt(total2[over])
+            target = q_des.copy()
+            target[over] = quat.mul(q_now[over], quat.exp(err[over] * c[over, None]))
+            drive *= c[:, None]
+        else:
+            target = q_des
+        self._set_joint_spring(target)
+        self._set_joint_force(drive + g.kv2 * w_now)
         d.mocap_pos[h.mocap_id] = t.root_pos[k]
         d.mocap_quat[h.mocap_id] = t.root_quat[k]
         d.ctrl[h.root_actuators] = self._lead * t.root_vel_local[k]
         if g.feedforward and g.root_feedforward:
             # The root row of the same inverse dynamics: weight and momentum change of the whole figure.
             d.qfrc_applied[h.root_dofs] = g.root_feedforward * self._mq[h.root_dofs]
+
+    def _bind_views(self) -> None:
+        """Array views into MuJoCo's memory; ball joints laid out in bone order avoid fancy indexing."""
+        m, d, h = self.model, self.data, self.h
+        nj = len(h.joint_ids)
+        self._jdofs = h.joint_dofs.ravel()
+        ids = h.body_ids
+        self._bodies = slice(int(ids[0]), int(ids[0]) + len(ids)) if np.array_equal(ids, ids[0] + np.arange(len(ids))) else ids
+        contiguous = (np.array_equal(h.joint_qpos.ravel(), h.joint_qpos[0, 0] + np.arange(4 * nj))
+                      and np.array_equal(self._jdofs, self._jdofs[0] + np.arange(3 * nj))) if nj else False
+        if contiguous:
+            q0, v0 = int(h.joint_qpos[0, 0]), int(self._jdofs[0])
+            qv = d.qpos[q0:q0 + 4 * nj].reshape(nj, 4)
+            vv = d.qvel[v0:v0 + 3 * nj].reshape(nj, 3)
+            sv = m.qpos_spring[q0:q0 + 4 * nj].reshape(nj, 4)
+            fv = d.qfrc_applied[v0:v0 + 3 * nj].reshape(nj, 3)
+            self._joint_qpos = lambda: qv
+            self._joint_qvel = lambda: vv
+            self._set_joint_spring = lambda q: sv.__setitem__(slice(None), q)
+            self._set_joint_force = lambda f: fv.__setitem__(slice(None), f)
+        else:
+            self._joint_qpos = lambda: d.qpos[h.joint_qpos]
+            self._joint_qvel = lambda: d.qvel[h.joint_dofs]
+            self._set_joint_spring = lambda q: m.qpos_spring.__setitem__(h.joint_qpos, q)
+            self._set_joint_force = lambda f: d.qfrc_applied.__setitem__(h.joint_dofs, f)
 
     def advance(self, steps: int) -> bool:
         """Run up to ``steps`` control steps; False once the range is done."""
@@ -170,9 +212,10 @@ class Simulation:
             mujoco.mj_step(m, d, sub)
             self.mj_steps += sub
             self.k += 1
-            if any(d.warning[w].number for w in _RESET_WARNINGS):
+            if d.time < self._expected_time(self.k):
+                # MuJoCo resets the state (and its clock) when it meets NaN or infinity.
                 self._diverged("MuJoCo found non-finite state and reset it")
-            if np.abs(d.qvel).max() > MAX_SPEED or not np.all(np.isfinite(d.qpos)):
+            if not np.abs(d.qvel).max() <= MAX_SPEED:  # also catches NaN
                 self._diverged("runaway velocity")
             self._record(self.k)
         self.wall_time += time.perf_counter() - start
@@ -189,8 +232,22 @@ class Simulation:
 
     def result(self) -> SimResult:
         return SimResult(dt=self.ref.dt, fps=self.ref.fps, frame_start=self.ref.frame_start,
-                         qpos=self.qpos[: self.k + 1], body_pos=self.body_pos[: self.k + 1],
+                         qpos=self.qpos[: self.k + 1], qvel=self.qvel[: self.k + 1], body_pos=self.body_pos[: self.k + 1],
                          body_quat=self.body_quat[: self.k + 1], wall_time=self.wall_time, mj_steps=self.mj_steps)
+
+
+def _log_relative(q: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Rotation vectors of q^-1 p for (n, 4) arrays, shortest arc (MuJoCo's mju_subQuat(p, q))."""
+    r = np.einsum("ijk,nj,nk->ni", quat._PRODUCT, q * _CONJ, p)
+    w, v = r[:, 0], r[:, 1:]
+    s = np.sqrt(np.einsum("ij,ij->i", v, v))
+    scale = 2.0 * np.arctan2(s, np.abs(w)) / np.maximum(s, 1e-12)
+    scale[s <= 1e-12] = 2.0
+    scale[w < 0.0] *= -1.0
+    return v * scale[:, None]
+
+
+_CONJ = np.array([1.0, -1.0, -1.0, -1.0])
 
 
 @dataclass

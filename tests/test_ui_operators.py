@@ -339,10 +339,12 @@ def _event(kind, value="NOTHING"):
     return types.SimpleNamespace(type=kind, value=value)
 
 
-def test_modal_runs_to_finish_with_progress(ext, rig):
+def test_modal_runs_to_finish_with_progress(ext, rig, monkeypatch):
     import bpy
 
-    cls = importlib.import_module(ext + ".operators.simulate").STUNT_DOUBLE_OT_simulate_range
+    module = importlib.import_module(ext + ".operators.simulate")
+    monkeypatch.setattr(module, "_SLICE_SECONDS", 0.0005)  # the physics is fast: force several ticks
+    cls = module.STUNT_DOUBLE_OT_simulate_range
     op, ctx = _fake_operator(cls), _fake_context(rig)
     assert op._start_modal(ctx) == {"RUNNING_MODAL"}
     wm = ctx.window_manager
@@ -370,8 +372,10 @@ def test_modal_runs_to_finish_with_progress(ext, rig):
     bpy.ops.stunt_double.clear()
 
 
-def test_modal_escape_cancels_cleanly(ext, rig):
-    cls = importlib.import_module(ext + ".operators.simulate").STUNT_DOUBLE_OT_simulate_range
+def test_modal_escape_cancels_cleanly(ext, rig, monkeypatch):
+    module = importlib.import_module(ext + ".operators.simulate")
+    monkeypatch.setattr(module, "_SLICE_SECONDS", 0.0005)
+    cls = module.STUNT_DOUBLE_OT_simulate_range
     op, ctx = _fake_operator(cls), _fake_context(rig)
     before = census()
     assert op._start_modal(ctx) == {"RUNNING_MODAL"}

@@ -22,13 +22,19 @@ import blender_env  # noqa: E402
 import synth_bvh  # noqa: E402
 
 
-def raw_step_time(model, qpos0, qvel0, steps: int, substeps: int) -> float:
+def raw_step_time(model, qpos, qvel, substeps: int) -> float:
+    """Plain mj_step on the same model, the same number of steps, from the states the run went through.
+
+    Restarting each control step from the recorded state keeps the contacts
+    (the expensive part) the same as in the controlled run; the state copy
+    is timed too, which only favours the controller.
+    """
     import mujoco
     data = mujoco.MjData(model)
-    data.qpos[:], data.qvel[:] = qpos0, qvel0
-    mujoco.mj_forward(model, data)
     t = time.perf_counter()
-    for _ in range(steps):
+    for k in range(len(qpos) - 1):
+        data.qpos[:] = qpos[k]
+        data.qvel[:] = qvel[k]
         mujoco.mj_step(model, data, substeps)
     return time.perf_counter() - t
 
@@ -46,10 +52,9 @@ def bench_clip(bpy, mod, label: str, bvh: Path, scale: float, seconds: float, fp
     settings = runner.settings_from_props(obj.stunt_double)
     job = runner.SimulationJob(scene, obj, start, end, settings)
     sim = job.sim
-    qpos0, qvel0 = sim.data.qpos.copy(), sim.data.qvel.copy()
     summary = job.finish(obj)
     t = job.timings
-    raw = raw_step_time(sim.model, qpos0, qvel0, sim.ref.steps, sim.h.substeps)
+    raw = raw_step_time(sim.model, sim.qpos, sim.qvel, sim.h.substeps)
     duration = (end - start) / fps
     print(f"{label}: {end - start} frames at {fps:g} fps = {duration:.2f} s, {sim.ref.steps} control steps x "
           f"{sim.h.substeps} substeps, {len(sim.h.skeleton)} bodies")
@@ -58,6 +63,7 @@ def bench_clip(bpy, mod, label: str, bvh: Path, scale: float, seconds: float, fp
     print(f"  real-time factor                {duration / t['simulate']:6.1f} x")
     print(f"  build / simulate                {t['build'] / t['simulate']:6.2f}")
     print(f"  {summary.report}")
+    print("  seconds: " + ", ".join(f"{k} {v:.3f}" for k, v in t.items()) + f", raw {raw:.3f}")
 
 
 def main(argv: list[str] | None = None) -> int:
