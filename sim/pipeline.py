@@ -9,6 +9,7 @@ from .anthropometry import HEAD_TOP
 from .humanoid import Humanoid, build_humanoid, figure_height
 from .metrics import TrackingReport, tracking_report
 from .reference import Reference
+from .schedule import Impulse, StrengthSchedule
 from .settings import SimSettings
 from .simulation import ProgressCallback, SimResult, Simulation
 from .skeleton import Skeleton, check_height
@@ -23,7 +24,8 @@ class Run:
 
 
 def prepare(skeleton: Skeleton, frames: np.ndarray, fps: float, world_rot: np.ndarray, world_heads: np.ndarray,
-            frame_start: float, frame_end: float, settings: SimSettings) -> Simulation:
+            frame_start: float, frame_end: float, settings: SimSettings,
+            schedule: StrengthSchedule | None = None, impulses: tuple[Impulse, ...] = ()) -> Simulation:
     """Validate, resample and build; the returned simulation has not stepped yet."""
     skeleton.check_lengths()
     reference = Reference.from_samples(skeleton, frames, fps, world_rot, world_heads, frame_start, frame_end,
@@ -33,7 +35,7 @@ def prepare(skeleton: Skeleton, frames: np.ndarray, fps: float, world_rot: np.nd
                               np.concatenate([reference.root_pos, reference.root_quat], axis=1),
                               body_mass=settings.body_mass, control_dt=settings.control_dt,
                               substeps=settings.substeps, friction=settings.friction)
-    return Simulation(humanoid, reference.with_joint_zero(humanoid.joint_zero), settings)
+    return Simulation(humanoid, reference.with_joint_zero(humanoid.joint_zero), settings, schedule, tuple(impulses))
 
 
 def finish(sim: Simulation) -> Run:
@@ -44,7 +46,8 @@ def finish(sim: Simulation) -> Run:
 
 def simulate(skeleton: Skeleton, frames: np.ndarray, fps: float, world_rot: np.ndarray, world_heads: np.ndarray,
              frame_start: float, frame_end: float, settings: SimSettings,
-             progress: ProgressCallback | None = None) -> Run:
-    sim = prepare(skeleton, frames, fps, world_rot, world_heads, frame_start, frame_end, settings)
+             progress: ProgressCallback | None = None, schedule: StrengthSchedule | None = None,
+             impulses: tuple[Impulse, ...] = ()) -> Run:
+    sim = prepare(skeleton, frames, fps, world_rot, world_heads, frame_start, frame_end, settings, schedule, impulses)
     sim.run(progress)
     return finish(sim)

@@ -32,11 +32,13 @@ def _product_tensor() -> np.ndarray:
 
 
 _PRODUCT = _product_tensor()
+_PRODUCT_FLAT = _PRODUCT.reshape(4, 16).T.copy()  # (16, 4): outer(a, b).ravel() @ it = a * b
 
 
 def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     a, b = np.broadcast_arrays(np.asarray(a, dtype=float), np.asarray(b, dtype=float))
-    return np.einsum("ijk,...j,...k->...i", _PRODUCT, a, b)
+    outer = a[..., :, None] * b[..., None, :]
+    return outer.reshape(a.shape[:-1] + (16,)) @ _PRODUCT_FLAT
 
 
 def canonical(q: np.ndarray) -> np.ndarray:

@@ -19,6 +19,13 @@ class SimSettings:
     joint_damping: float = 1.0        # ratio, 1 = critical
     root_stiffness: float = 5.0       # Hz
     root_damping: float = 1.0
+    gain_mode: str = "ADAPTIVE"       # or "MANUAL": the stiffness/damping above
+    settling_time: float = 0.1        # s, ADAPTIVE joints: 2 % settling of the reference model
+    root_settling_time: float = 0.2   # s, ADAPTIVE root
+    part_strength: tuple = (1.0,) * 6           # spine, head, arm_l, arm_r, leg_l, leg_r
+    part_settling_time: tuple = (0.0,) * 6      # 0 = the global settling time
+    root_strength: float = 1.0
+    recover_frames: float = 10.0      # frames before the end where the figure returns to the capture
     use_root_actuator: bool = True
     joint_strength: float = 1.0       # 0 = limp ragdoll; also scales the root actuator
     feedforward: bool = True          # inverse dynamics of the capture on the joints
@@ -32,10 +39,20 @@ class SimSettings:
         "body_mass": (1.0, 1000.0), "joint_stiffness": (0.0, 40.0), "joint_damping": (0.0, 10.0),
         "root_stiffness": (0.0, 40.0), "root_damping": (0.0, 10.0), "joint_strength": (0.0, 10.0),
         "friction": (0.0, 5.0), "control_rate": (10.0, 1000.0), "substeps": (1, 50),
-        "blend_in": (0.0, 10000.0), "blend_out": (0.0, 10000.0),
+        "blend_in": (0.0, 10000.0), "blend_out": (0.0, 10000.0), "settling_time": (0.02, 5.0),
+        "root_settling_time": (0.02, 5.0), "root_strength": (0.0, 10.0), "recover_frames": (0.0, 10000.0),
     }
+    GAIN_MODES = ("ADAPTIVE", "MANUAL")
 
     def __post_init__(self) -> None:
+        if self.gain_mode not in self.GAIN_MODES:
+            raise InvalidSetting.choice("gain_mode", self.gain_mode, self.GAIN_MODES)
+        for name in ("part_strength", "part_settling_time"):
+            value = tuple(float(v) for v in getattr(self, name))
+            if len(value) != 6 or not all(0.0 <= v <= 10.0 for v in value):
+                raise InvalidSetting(f"{name} needs 6 values in [0, 10] (spine, head, arm_l, arm_r, leg_l, leg_r), "
+                                     f"got {value}")
+            object.__setattr__(self, name, value)
         for f in fields(self):
             if f.name in self._BOUNDS:
                 value = getattr(self, f.name)

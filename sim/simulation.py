@@ -15,6 +15,14 @@ Root virtual actuator: f = kp (p_d - p) + kv (v_d - v), with the same form
 for orientation. Six position actuators with a site transmission measure the
 root against a mocap body at the captured pose; their velocity gain is also
 integrated implicitly, and the kv*v_d term enters as a lead on the control.
+
+Targets come from a reference model (see mrac.py): the capture plus an error
+that decays critically damped. It is zero while the double tracks; it waits
+with the figure while strength is low, so recovery follows the settling time;
+and over the recover window before the range ends it is a smooth blend from
+wherever the figure is onto the capture at ``frame_end``. Gains are either
+MANUAL (stiffness in Hz, damping ratio) or ADAPTIVE (mrac.AdaptiveServo,
+settling time per body part).
 """
 from __future__ import annotations
 
@@ -25,12 +33,16 @@ from typing import Callable
 import mujoco
 import numpy as np
 
-from . import quat
-from .errors import SimulationCancelled, SimulationDiverged
+from . import mrac, quat
+from .body_parts import GROUPS
+from .errors import InvalidSetting, SimulationCancelled, SimulationDiverged
 from .humanoid import Humanoid
 from .reference import Reference
+from .schedule import Impulse, StrengthSchedule
 from .settings import SimSettings
 
+ADAPT_EVERY = 4  # control steps per adaptation update: the estimates move far slower than 100 Hz
+OMEGA_DT_MAX = 0.8  # the recover window stiffens servos up to this w * control dt
 MAX_SPEED = 200.0   # rad/s or m/s in any dof: nothing human moves this fast
 ProgressCallback = Callable[[float], bool]  # fraction done -> keep going?
 
@@ -58,69 +70,120 @@ class SimResult:
 
 
 class Gains:
-    """Per-dof kp/kv from the settings and each segment's effective inertia."""
+    """Nominal inertias, frequencies and limits; per-step gains are derived from them."""
 
     def __init__(self, humanoid: Humanoid, settings: SimSettings) -> None:
         m = humanoid.model
         # dof_M0: the composite inertia each dof moves, plus its armature.
-        inertia = m.dof_M0[humanoid.joint_dofs].mean(axis=1) + m.dof_armature[humanoid.joint_dofs[:, 0]]
-        w = 2 * np.pi * settings.joint_stiffness
-        s = settings.joint_strength
-        self.kp = s * inertia * w * w
-        self.kv = s * 2.0 * settings.joint_damping * inertia * w
-        # Limp is limp, but a hint of viscosity keeps a ragdoll from rattling.
-        self.kv = np.maximum(self.kv, 0.5 * inertia)
-        total = humanoid.total_mass
-        rot_inertia = float(m.dof_M0[humanoid.root_dofs[3:]].mean())
-        wr = 2 * np.pi * settings.root_stiffness
-        sr = s if settings.use_root_actuator else 0.0
-        self.root_kp = sr * np.array([total] * 3 + [rot_inertia] * 3) * wr * wr
-        self.root_kv = sr * 2.0 * settings.root_damping * np.array([total] * 3 + [rot_inertia] * 3) * wr
+        armature = m.dof_armature[humanoid.joint_dofs[:, 0]]
+        self.inertia = m.dof_M0[humanoid.joint_dofs].mean(axis=1) + armature
+        # Fingers and toes are mostly rotor armature (a numerical aid, known exactly): nothing to adapt.
+        self.adapts = self.inertia > 4.0 * armature
+        self.root_inertia = np.array([humanoid.total_mass, float(m.dof_M0[humanoid.root_dofs[3:]].mean())])
+        self.adaptive = settings.gain_mode == "ADAPTIVE"
+        groups = np.array([GROUPS.index(p.group) for p in humanoid.parts[1:]], dtype=int)
+        self.groups = groups
+        if self.adaptive:
+            ts = np.asarray(settings.part_settling_time, dtype=float)[groups]
+            ts = np.where(ts > 0, ts, settings.settling_time)
+            self.omega = mrac.omega_for(ts)
+            self.zeta = np.ones(len(groups))
+            self.root_omega = np.full(2, float(mrac.omega_for(settings.root_settling_time)))
+            self.root_zeta = np.ones(2)
+        else:
+            self.omega = np.full(len(groups), 2 * np.pi * settings.joint_stiffness)
+            self.zeta = np.full(len(groups), settings.joint_damping)
+            self.root_omega = np.full(2, 2 * np.pi * settings.root_stiffness)
+            self.root_zeta = np.full(2, settings.root_damping)
+        self.omega_all = np.concatenate([self.omega, self.root_omega])
         self.torque_limit = humanoid.torque_limits
-        self.feedforward = s if settings.feedforward else 0.0
-        self.kp2, self.kv2 = self.kp[:, None], self.kv[:, None]
         self.torque_limit2 = self.torque_limit ** 2
-        self.root_feedforward = sr
+        self.root_limits = np.array([4.0 * 9.81 * humanoid.total_mass, 600.0 * humanoid.total_mass / 70.0])
+        self.feedforward = bool(settings.feedforward)
+        self.use_root = bool(settings.use_root_actuator)
+        # Limp is limp, but a hint of viscosity keeps a ragdoll from rattling.
+        self.kv_floor = 0.5 * self.inertia
 
 
 class Simulation:
     """Steps the humanoid through the reference; ``run`` or ``advance`` + ``result``."""
 
-    def __init__(self, humanoid: Humanoid, reference: Reference, settings: SimSettings) -> None:
+    def __init__(self, humanoid: Humanoid, reference: Reference, settings: SimSettings,
+                 schedule: StrengthSchedule | None = None, impulses: tuple[Impulse, ...] = ()) -> None:
         self.h = humanoid
         self.ref = reference
         self.settings = settings
         self.model = humanoid.model
         self.data = mujoco.MjData(self.model)
         self.gains = Gains(humanoid, settings)
+        K = reference.steps
+        self.schedule = schedule or StrengthSchedule.constant(
+            K, settings.joint_strength, settings.root_strength, settings.part_strength)
+        self.schedule.check(K)
+        self.impulses = self._impulse_table(impulses)
         self.k = 0
         self.mj_steps = 0
         self.wall_time = 0.0
-        K = reference.steps
         n = len(humanoid.skeleton)
+        nj = n - 1
         self.qpos = np.zeros((K + 1, self.model.nq))
         self.qvel = np.zeros((K + 1, self.model.nv))
         self.body_pos = np.zeros((K + 1, n, 3))
         self.body_quat = np.zeros((K + 1, n, 4))
         self._mq = np.zeros(self.model.nv)
         self.targets = IntervalTargets.from_reference(reference, humanoid)
+        # Reference-model errors (model minus capture), one row per joint, then root linear and angular.
+        self.eps, self.deps = np.zeros((nj + 2, 3)), np.zeros((nj + 2, 3))
+        self._zeros = np.zeros((nj + 2, 3))
+        self._model_zero = True  # the model is the capture itself: skip its arithmetic
+        self.servo = mrac.AdaptiveServo(np.concatenate([self.gains.inertia, self.gains.root_inertia]),
+                                        np.concatenate([self.gains.torque_limit, self.gains.root_limits]), 3)
+        steps_per_frame = 1.0 / (reference.fps * reference.dt)
+        self.recover_start = max(0, K - int(round(settings.recover_frames * steps_per_frame)))
+        self._recover_from = None
+        # _carries[body, j]: ball joint j lies between that body and the root (so moves it).
+        self._carries = np.zeros((self.model.nbody, nj), dtype=bool)
+        for j, jid in enumerate(humanoid.joint_ids):
+            child = int(self.model.jnt_bodyid[jid])
+            for b in range(self.model.nbody):
+                a = b
+                while a > 0 and a != child:
+                    a = int(self.model.body_parentid[a])
+                self._carries[b, j] = a == child
+        # Strength per control step, precomputed: global x part, and global x root (x the toggle).
+        g = self.gains
+        self._s_joint = self.schedule.joint[:, None] * self.schedule.parts[:, g.groups]
+        self._s_root = self.schedule.joint * self.schedule.root * (1.0 if g.use_root else 0.0)
+        self._weak = self._s_joint < 0.5
+        self._root_weak = (self.schedule.joint * self.schedule.root < 0.5) & g.use_root
+        self._any_weak = self._weak.any(axis=1) | self._root_weak
+        self._last_strength = None
+        self._gains_dirty = True
+        self._hit_bodies: list[int] = []
+        self._omega_cap = np.full(nj + 2, OMEGA_DT_MAX / reference.dt)
+        self._q_target, self._q_conj = np.zeros(4), np.zeros(4)
+        self._v_local, self._ctrl, self._root_err = np.zeros(3), np.zeros(6), np.zeros((2, 3))
+        self._root_derr = np.zeros((2, 3))
+        self._root_key = None
+        if not np.array_equal(humanoid.root_dofs, np.arange(6)):
+            raise AssertionError("the free root joint must own the first six dofs")
         self._bind_views()
-        self._apply_gains()
         self._set_state(0)
         self._time0 = self.data.time
         self._record(0)
 
     # -- setup -------------------------------------------------------------
-    def _apply_gains(self) -> None:
-        m, h, g = self.model, self.h, self.gains
-        m.jnt_stiffness[h.joint_ids] = g.kp
-        m.dof_damping[h.joint_dofs] = g.kv[:, None]
-        m.actuator_gainprm[h.root_actuators, 0] = g.root_kp
-        m.actuator_biasprm[h.root_actuators, 1] = -g.root_kp
-        m.actuator_biasprm[h.root_actuators, 2] = -g.root_kv
-        # Root velocity lead: ctrl = (kv/kp) * v_d turns kp*(ctrl - x) - kv*xdot into kp*(-x) + kv*(v_d - xdot).
-        with np.errstate(divide="ignore", invalid="ignore"):
-            self._lead = np.where(g.root_kp > 0, g.root_kv / np.where(g.root_kp > 0, g.root_kp, 1.0), 0.0)
+    def _impulse_table(self, impulses: tuple[Impulse, ...]) -> dict[int, list[tuple[int, np.ndarray]]]:
+        table: dict[int, list[tuple[int, np.ndarray]]] = {}
+        for imp in impulses:
+            if imp.bone not in self.h.skeleton.index:
+                raise InvalidSetting.choice("impulse bone", imp.bone, self.h.skeleton.names)
+            k = int(round((imp.frame - self.ref.frame_start) / self.ref.fps / self.ref.dt))
+            if not 0 <= k < self.ref.steps:
+                raise InvalidSetting(f"impulse at frame {imp.frame:g} lies outside the simulated range")
+            body = int(self.h.body_ids[self.h.skeleton.index[imp.bone]])
+            table.setdefault(k, []).append((body, np.asarray(imp.impulse, dtype=float) / self.ref.dt))
+        return table
 
     def _set_state(self, k: int) -> None:
         d, r, h = self.data, self.ref, self.h
@@ -128,8 +191,18 @@ class Simulation:
         d.qpos[h.joint_qpos] = r.joint_quats[k]
         d.qvel[h.root_dofs] = np.concatenate([r.root_linvel[k], r.root_angvel[k]])
         d.qvel[h.joint_dofs] = r.joint_angvel[k]
-        self._set_targets(k)
         mujoco.mj_forward(self.model, d)
+
+    def set_plant_state(self, joint_quats: np.ndarray | None = None, joint_angvel: np.ndarray | None = None) -> None:
+        """Start the figure away from the capture (tests, continuing a run); the model starts with it."""
+        d, h = self.data, self.h
+        if joint_quats is not None:
+            d.qpos[h.joint_qpos] = joint_quats
+        if joint_angvel is not None:
+            d.qvel[h.joint_dofs] = joint_angvel
+        mujoco.mj_forward(self.model, d)
+        self._seed_model(np.ones(len(self.eps), dtype=bool), self.k)
+        self._record(self.k)
 
     def _record(self, k: int) -> None:
         d = self.data
@@ -141,65 +214,243 @@ class Simulation:
     def _expected_time(self, k: int) -> float:
         return self._time0 + (k * self.h.substeps - 0.5) * self.model.opt.timestep
 
+    # -- reference model ------------------------------------------------------
+    def _seed_model(self, rows: np.ndarray, k: int, root: bool = False) -> None:
+        """Let the model start where the figure is (rows of joints; the root too if asked)."""
+        r, d, h = self.ref, self.data, self.h
+        nj = len(rows)
+        if rows.any():
+            q_now, w_now = self._joint_qpos(), self._joint_qvel()
+            self.eps[:nj][rows] = _log_relative(r.joint_quats[k][rows], q_now[rows])
+            self.deps[:nj][rows] = w_now[rows] - r.joint_angvel[k][rows]
+        if root:
+            self.eps[nj] = d.qpos[h.root_qpos[:3]] - r.root_pos[k]
+            self.deps[nj] = d.qvel[h.root_dofs[:3]] - r.root_linvel[k]
+            mujoco.mju_subQuat(self.eps[nj + 1], d.qpos[h.root_qpos[3:]], r.root_quat[k])
+            self.deps[nj + 1] = d.qvel[h.root_dofs[3:]] - r.root_angvel[k]
+        self._model_zero = False
+
+    def _recover_phase(self, k: float) -> float:
+        """0 before the recover window, rising to 1 at the range's last step."""
+        K = self.ref.steps
+        if k < self.recover_start or K <= self.recover_start:
+            return 0.0
+        return min(1.0, (k - self.recover_start) / (K - self.recover_start))
+
+    def _model_errors(self, k: int, omega: np.ndarray):
+        """Model errors at the middle of interval k: (eps, deps, ddeps), rows as ``self.eps``."""
+        if self._recover_from is not None:
+            # A smooth blend from where the figure was onto the capture at frame_end.
+            e0, de0, k0 = self._recover_from
+            T = (self.ref.steps - k0) * self.ref.dt
+            tau = min(1.0, (k + 0.5 - k0) * self.ref.dt / T)
+            a, b, c = _blend_out(tau, T)
+            return a[0] * e0 + a[1] * de0, b[0] * e0 + b[1] * de0, c[0] * e0 + c[1] * de0
+        if self._model_zero:
+            return self._zeros, self._zeros, self._zeros
+        e, de = mrac.propagate(self.eps, self.deps, omega, 0.5 * self.ref.dt)
+        return e, de, mrac.model_acceleration(e, de, omega)
+
     # -- control -----------------------------------------------------------
     def _set_targets(self, k: int) -> None:
         """Drive toward interval k's targets (step k to k+1), held over its substeps."""
-        m, d, h, t, g = self.model, self.data, self.h, self.targets, self.gains
+        m, d, h, t, g, sch = self.model, self.data, self.h, self.targets, self.gains, self.schedule
+        nj = len(g.inertia)
+        phase = self._recover_phase(k)
+        if phase > 0.0 and self._recover_from is None:
+            self._seed_model(np.ones(nj, dtype=bool), k, root=True)
+            self._recover_from = (self.eps.copy(), self.deps.copy(), k)
+        # Strength: global x part for joints, global x root for the root. The recover window leaves
+        # strength to the animator (a ragdoll ending stays one) and stiffens what is there.
+        s_joint = self._s_joint[k]
+        s_root = float(self._s_root[k])
+        omega = g.omega_all
+        if phase > 0.0:
+            # Stiffen as the window closes, but not past what a 100 Hz loop holds.
+            omega = np.maximum(omega, np.minimum(omega * (1.0 + _smoothstep(phase)), OMEGA_DT_MAX / self.ref.dt))
+        if g.adaptive:
+            # Never let an inertia estimate push a servo past the loop's bandwidth either.
+            omega = np.minimum(omega, self._omega_cap)
+        e_m, de_m, dde_m = self._model_errors(k, omega)
+
         q_now, w_now = self._joint_qpos(), self._joint_qvel()
-        q_des = t.joint_quats[k]
-        err = _log_relative(q_now, q_des)
-        drive = g.kv2 * (t.joint_angvel[k] - w_now)
+        if self._recover_from is None and self._model_zero:
+            q_m, w_m = t.joint_quats[k], t.joint_angvel[k]
+        else:
+            q_m = quat.mul(t.joint_quats[k], quat.exp(e_m[:nj]))
+            w_m = t.joint_angvel[k] + de_m[:nj]
+        err = _log_relative(q_now, q_m)
+        inertia = self.servo.inertia[:nj] if g.adaptive else g.inertia
+        wj = omega[:nj]
+        kp = s_joint * inertia * wj * wj
+        kv_track = s_joint * 2.0 * g.zeta * inertia * wj
+        kv = np.maximum(kv_track, g.kv_floor)
+        # tau = kp err + kv (w_m - w) + ff, with -kv w left to MuJoCo's implicit joint damping; the
+        # passive floor of the damping pulls towards rest, not towards the model.
+        ff = kv_track[:, None] * w_m
         if g.feedforward:
             # Inverse dynamics of the capture: M(q) qacc_d + gravity and Coriolis,
             # with M and the bias as MuJoCo computed them last step.
             mujoco.mj_mulM(m, d, self._mq, t.qacc[k])
             self._mq += d.qfrc_bias
-            drive += g.feedforward * self._mq[self.h.joint_dofs]
-        # Scale the whole joint torque (spring, drive and the implicit damping) into the muscle's limit.
-        tau = g.kp2 * err + drive
+            ff += s_joint[:, None] * self._mq[h.joint_dofs]
+        if not (self._model_zero and self._recover_from is None):
+            ff += s_joint[:, None] * (inertia[:, None] * dde_m[:nj])
+        if g.adaptive:
+            ff += s_joint[:, None] * self.servo.load[:nj]
+        # Scale the whole joint torque into the muscle's limit: the spring through its target, the
+        # damping through its coefficient (still implicit, never an explicit velocity feedback).
+        tau = kp[:, None] * err + ff - kv[:, None] * w_now
         total2 = np.einsum("ij,ij->i", tau, tau)
         over = total2 > g.torque_limit2
         if over.any():
             c = np.ones(len(total2))
             c[over] = g.torque_limit[over] / np.sqrt(total2[over])
-            target = q_des.copy()
+            target = q_m.copy()
             target[over] = quat.mul(q_now[over], quat.exp(err[over] * c[over, None]))
-            drive *= c[:, None]
+            ff *= c[:, None]
+            kv = np.maximum(kv * c, g.kv_floor)
         else:
-            target = q_des
+            target = q_m
+        # MuJoCo's coefficients change only with strength, recovery, adaptation or a saturated joint.
+        key = (k if (phase > 0.0 or g.adaptive or over.any() or self._gains_dirty) else None)
+        if key is not None or self._last_strength is not s_joint and not np.array_equal(self._last_strength, s_joint):
+            self._set_joint_gains(kp, kv)
+            self._last_strength = s_joint
+            self._gains_dirty = over.any()
         self._set_joint_spring(target)
-        self._set_joint_force(drive + g.kv2 * w_now)
-        d.mocap_pos[h.mocap_id] = t.root_pos[k]
-        d.mocap_quat[h.mocap_id] = t.root_quat[k]
-        d.ctrl[h.root_actuators] = self._lead * t.root_vel_local[k]
-        if g.feedforward and g.root_feedforward:
-            # The root row of the same inverse dynamics: weight and momentum change of the whole figure.
-            d.qfrc_applied[h.root_dofs] = g.root_feedforward * self._mq[h.root_dofs]
+        self._set_joint_force(ff)
+
+        root_e, root_de = self._control_root(k, s_root, omega[nj:], e_m[nj:], de_m[nj:], dde_m[nj:])
+        if g.adaptive and k % ADAPT_EVERY == 0:
+            # A blocked limb (foot on the floor, hand on a wall) is not a heavy one: joints carrying a
+            # contact, saturated, limp or in the recover window hold their estimates.
+            active = np.empty(nj + 2, dtype=bool)
+            active[:nj] = (s_joint >= 0.5) & ~over & g.adapts & (phase == 0.0)
+            active[nj:] = s_root >= 0.5 and phase == 0.0
+            if d.ncon:
+                touching = m.geom_bodyid[d.contact.geom.ravel()]
+                active[:nj] &= ~self._carries[touching].any(axis=0)
+            e_all = np.concatenate([err, root_e])
+            de_all = np.concatenate([w_m - w_now, root_de])
+            v = self.servo.drive(omega, e_all, de_all, dde_m)
+            self.servo.update(omega, e_all, de_all, v, ADAPT_EVERY * self.ref.dt, active)
+            self._omega_cap = OMEGA_DT_MAX / self.ref.dt * np.sqrt(self.servo.nominal / self.servo.inertia)
+        # Apply this interval's hits, clear the last one's.
+        if self._hit_bodies:
+            d.xfrc_applied[self._hit_bodies] = 0.0
+            self._hit_bodies = []
+        for body, force in self.impulses.get(k, ()):
+            d.xfrc_applied[body, :3] += force
+            self._hit_bodies.append(body)
+
+    def _control_root(self, k: int, strength: float, omega: np.ndarray, er, der, dder):
+        """The root virtual actuator; returns its model-following errors (2, 3) for adaptation."""
+        d, h, t, g = self.data, self.h, self.targets, self.gains
+        nj = len(g.inertia)
+        q_target = self._q_target
+        if self._recover_from is None and self._model_zero:
+            q_target[:] = t.root_quat[k]
+            d.mocap_pos[h.mocap_id] = t.root_pos[k]
+        else:
+            q_target[:] = t.root_quat[k]
+            mujoco.mju_quatIntegrate(q_target, er[1], 1.0)
+            d.mocap_pos[h.mocap_id] = t.root_pos[k] + er[0]
+        d.mocap_quat[h.mocap_id] = q_target
+        inertia = self.servo.inertia[nj:] if g.adaptive else g.root_inertia
+        key = (strength, float(omega[0]), float(omega[1]))
+        if g.adaptive or key != self._root_key:
+            kp = strength * inertia * omega * omega
+            kv = strength * 2.0 * g.root_zeta * inertia * omega
+            act_kp = self._act_kp
+            act_kp[:3], act_kp[3:] = kp[0], kp[1]
+            self._act_bias_p[:] = -act_kp
+            self._act_bias_v[:3], self._act_bias_v[3:] = -kv[0], -kv[1]
+            self._root_lead = (kv[0] / kp[0] if kp[0] > 0 else 0.0, kv[1] / kp[1] if kp[1] > 0 else 0.0)
+            self._root_key = key
+        # Lead: ctrl = (kv/kp) v_target turns kp (ctrl - x) - kv x' into kp (-x) + kv (v_target - x').
+        v_lin = t.root_vel_world[k] + der[0]
+        w_rot = t.root_vel_local[k, 3:] + der[1]
+        mujoco.mju_negQuat(self._q_conj, q_target)
+        mujoco.mju_rotVecQuat(self._v_local, v_lin, self._q_conj)
+        ctrl = self._ctrl
+        ctrl[:3] = self._v_local * self._root_lead[0]
+        ctrl[3:] = w_rot * self._root_lead[1]
+        d.ctrl[h.root_actuators] = ctrl
+        e = self._root_err
+        if strength > 0.0:
+            ff = self._mq[:6].copy() if g.feedforward else np.zeros(6)  # root row of the inverse dynamics
+            if not (self._model_zero and self._recover_from is None):
+                ff += (inertia[:, None] * dder).ravel()
+            if g.adaptive:
+                ff += self.servo.load[nj:].ravel()
+                e[0] = t.root_pos[k] + er[0] - d.qpos[h.root_qpos[:3]]
+                mujoco.mju_subQuat(e[1], q_target, d.qpos[h.root_qpos[3:]])
+            d.qfrc_applied[h.root_dofs] = strength * ff
+        else:
+            d.qfrc_applied[h.root_dofs] = 0.0
+        de = self._root_derr
+        qv = d.qvel
+        de[0] = v_lin - qv[0:3]
+        de[1] = w_rot - qv[3:6]
+        return e, de
+
+    def _after_step(self, k: int) -> None:
+        """Advance the reference model over the interval just simulated."""
+        if self._recover_from is not None:
+            return
+        g, sch = self.gains, self.schedule
+        if not self._model_zero:
+            self.eps, self.deps = mrac.propagate(self.eps, self.deps, g.omega_all, self.ref.dt)
+            if not (self.eps.any() or self.deps.any()):
+                self._model_zero = True
+        # While a part is (nearly) limp the model waits with it, so getting back follows the settling time.
+        if self._any_weak[k]:
+            self._seed_model(self._weak[k], k, root=bool(self._root_weak[k]))
 
     def _bind_views(self) -> None:
         """Array views into MuJoCo's memory; ball joints laid out in bone order avoid fancy indexing."""
         m, d, h = self.model, self.data, self.h
         nj = len(h.joint_ids)
-        self._jdofs = h.joint_dofs.ravel()
+        jdofs = h.joint_dofs.ravel()
         ids = h.body_ids
         self._bodies = slice(int(ids[0]), int(ids[0]) + len(ids)) if np.array_equal(ids, ids[0] + np.arange(len(ids))) else ids
-        contiguous = (np.array_equal(h.joint_qpos.ravel(), h.joint_qpos[0, 0] + np.arange(4 * nj))
-                      and np.array_equal(self._jdofs, self._jdofs[0] + np.arange(3 * nj))) if nj else False
+        contiguous = nj > 0 and (np.array_equal(h.joint_qpos.ravel(), h.joint_qpos[0, 0] + np.arange(4 * nj))
+                                 and np.array_equal(jdofs, jdofs[0] + np.arange(3 * nj))
+                                 and np.array_equal(h.joint_ids, h.joint_ids[0] + np.arange(nj)))
         if contiguous:
-            q0, v0 = int(h.joint_qpos[0, 0]), int(self._jdofs[0])
+            q0, v0, j0 = int(h.joint_qpos[0, 0]), int(jdofs[0]), int(h.joint_ids[0])
             qv = d.qpos[q0:q0 + 4 * nj].reshape(nj, 4)
             vv = d.qvel[v0:v0 + 3 * nj].reshape(nj, 3)
             sv = m.qpos_spring[q0:q0 + 4 * nj].reshape(nj, 4)
             fv = d.qfrc_applied[v0:v0 + 3 * nj].reshape(nj, 3)
+            stiff = m.jnt_stiffness[j0:j0 + nj]
+            damp = m.dof_damping[v0:v0 + 3 * nj].reshape(nj, 3)
             self._joint_qpos = lambda: qv
             self._joint_qvel = lambda: vv
             self._set_joint_spring = lambda q: sv.__setitem__(slice(None), q)
             self._set_joint_force = lambda f: fv.__setitem__(slice(None), f)
+
+            def set_gains(kp, kv):
+                stiff[:] = kp
+                damp[:] = kv[:, None]
+            self._set_joint_gains = set_gains
         else:
             self._joint_qpos = lambda: d.qpos[h.joint_qpos]
             self._joint_qvel = lambda: d.qvel[h.joint_dofs]
             self._set_joint_spring = lambda q: m.qpos_spring.__setitem__(h.joint_qpos, q)
             self._set_joint_force = lambda f: d.qfrc_applied.__setitem__(h.joint_dofs, f)
+
+            def set_gains(kp, kv):
+                m.jnt_stiffness[h.joint_ids] = kp
+                m.dof_damping[h.joint_dofs] = kv[:, None]
+            self._set_joint_gains = set_gains
+        a0 = int(h.root_actuators[0])
+        if not np.array_equal(h.root_actuators, a0 + np.arange(6)):
+            raise AssertionError("root actuators must be consecutive")
+        self._act_kp = m.actuator_gainprm[a0:a0 + 6, 0]
+        self._act_bias_p = m.actuator_biasprm[a0:a0 + 6, 1]
+        self._act_bias_v = m.actuator_biasprm[a0:a0 + 6, 2]
 
     def advance(self, steps: int) -> bool:
         """Run up to ``steps`` control steps; False once the range is done."""
@@ -211,6 +462,7 @@ class Simulation:
             self._set_targets(self.k)
             mujoco.mj_step(m, d, sub)
             self.mj_steps += sub
+            self._after_step(self.k)
             self.k += 1
             if d.time < self._expected_time(self.k):
                 # MuJoCo resets the state (and its clock) when it meets NaN or infinity.
@@ -232,19 +484,37 @@ class Simulation:
 
     def result(self) -> SimResult:
         return SimResult(dt=self.ref.dt, fps=self.ref.fps, frame_start=self.ref.frame_start,
-                         qpos=self.qpos[: self.k + 1], qvel=self.qvel[: self.k + 1], body_pos=self.body_pos[: self.k + 1],
-                         body_quat=self.body_quat[: self.k + 1], wall_time=self.wall_time, mj_steps=self.mj_steps)
+                         qpos=self.qpos[: self.k + 1], qvel=self.qvel[: self.k + 1],
+                         body_pos=self.body_pos[: self.k + 1], body_quat=self.body_quat[: self.k + 1],
+                         wall_time=self.wall_time, mj_steps=self.mj_steps)
+
+
+def _smoothstep(x: float) -> float:
+    x = min(max(x, 0.0), 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def _blend_out(tau: float, T: float) -> tuple[tuple[float, float], tuple[float, float], tuple[float, float]]:
+    """Cubic Hermite from (e0, de0) at tau=0 to (0, 0) at tau=1, over T seconds.
+
+    Returns the weights of e0 and de0 for the value, its time derivative and
+    its second derivative.
+    """
+    h00 = 2 * tau**3 - 3 * tau**2 + 1
+    h10 = tau**3 - 2 * tau**2 + tau
+    d00, d10 = (6 * tau**2 - 6 * tau) / T, (3 * tau**2 - 4 * tau + 1) / T
+    a00, a10 = (12 * tau - 6) / T**2, (6 * tau - 4) / T**2
+    return (h00, h10 * T), (d00, d10 * T), (a00, a10 * T)
 
 
 def _log_relative(q: np.ndarray, p: np.ndarray) -> np.ndarray:
     """Rotation vectors of q^-1 p for (n, 4) arrays, shortest arc (MuJoCo's mju_subQuat(p, q))."""
-    r = np.einsum("ijk,nj,nk->ni", quat._PRODUCT, q * _CONJ, p)
-    w, v = r[:, 0], r[:, 1:]
+    r = ((q * _CONJ)[:, :, None] * p[:, None, :]).reshape(len(q), 16) @ quat._PRODUCT_FLAT
+    v = r[:, 1:]
     s = np.sqrt(np.einsum("ij,ij->i", v, v))
-    scale = 2.0 * np.arctan2(s, np.abs(w)) / np.maximum(s, 1e-12)
-    scale[s <= 1e-12] = 2.0
-    scale[w < 0.0] *= -1.0
-    return v * scale[:, None]
+    # angle / s -> 2 as s -> 0; the sign of w picks the short way round.
+    scale = np.divide(2.0 * np.arctan2(s, np.abs(r[:, 0])), s, out=np.full(len(s), 2.0), where=s > 1e-12)
+    return v * np.copysign(scale, r[:, 0])[:, None]
 
 
 _CONJ = np.array([1.0, -1.0, -1.0, -1.0])
@@ -263,6 +533,7 @@ class IntervalTargets:
     root_pos: np.ndarray         # (K, 3)
     root_quat: np.ndarray        # (K, 4)
     root_vel_local: np.ndarray   # (K, 6) linear and angular, in the target's frame
+    root_vel_world: np.ndarray   # (K, 3) linear, world
     qacc: np.ndarray             # (K, nv)
 
     @classmethod
@@ -282,5 +553,6 @@ class IntervalTargets:
             root_quat=root_quat,
             root_vel_local=np.concatenate([quat.rotate(quat.conj(root_quat), linvel),
                                            0.5 * (ref.root_angvel[lo] + ref.root_angvel[hi])], axis=1),
+            root_vel_world=linvel,
             qacc=(qvel[hi] - qvel[lo]) / ref.dt,
         )

@@ -53,6 +53,7 @@ def test_zero_length_bone(empty_file, clip_path):
 
 def test_diverging_simulation(empty_file, clip_path):
     obj = import_bvh(clip_path(), 1.0)
+    obj.stunt_double.gain_mode = "MANUAL"
     obj.stunt_double.joint_stiffness = 40.0
     obj.stunt_double.joint_damping = 0.0
     text = refuse("diverged at frame", frame_start=2, frame_end=40)

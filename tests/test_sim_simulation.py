@@ -131,7 +131,7 @@ def test_absurd_gains_raise_diverged():
     """Stiff undamped servos at a 10 Hz control rate with one substep blow up: reported, not baked."""
     cap = clip_capture("walk", "unity", duration=2.0)
     with pytest.raises(errors.SimulationDiverged) as info:
-        run(cap, joint_stiffness=40.0, joint_damping=0.0, control_rate=10.0, substeps=1)
+        run(cap, gain_mode="MANUAL", joint_stiffness=40.0, joint_damping=0.0, control_rate=10.0, substeps=1)
     assert cap.frame_start < info.value.frame <= cap.frame_end
     assert "frame" in str(info.value)
 

@@ -1,0 +1,118 @@
+"""Model-reference adaptive PD (MRAC) with one knob: the settling time.
+
+Each controlled degree of freedom follows a *reference model*, a critically
+damped second-order system that tracks the capture:
+
+    e_m'' + 2 w e_m' + w^2 e_m = 0,      e_m = theta_m - theta_d,
+
+so the model reaches the capture from wherever it starts with no overshoot,
+entering a 2 % band at the settling time t_s = 5.834 / w. (The rule of
+thumb w = 4 / t_s is the under-damped one; for zeta = 1 the 2 % time is
+5.834 / w, so w is chosen from that to make t_s mean what it says.)
+
+The plant, a segment of unknown effective inertia I with unknown load d,
+
+    I theta'' = tau + d,
+
+is driven by an adaptive PD law whose gains come from an inertia estimate:
+
+    tau = I^ v + d^ + tau_ff,
+    v   = (theta_m'' - theta_d'') + 2 w (theta_m' - theta') + w^2 (theta_m - theta),
+
+i.e. kp = I^ w^2 and kv = 2 I^ w, with tau_ff the capture's inverse dynamics.
+With e = theta_m - theta and the filtered error s = e' + w e, the error
+dynamics are I (s' + w s) = -(I^ - I) v - (d^ + d). The Lyapunov function
+
+    V = 1/2 I s^2 + (I^ - I)^2 / (2 gamma) + (d^ + d)^2 / (2 gamma_d)
+
+has dV/dt = -w I s^2 <= 0 under the adaptation laws (Slotine and Li 1987;
+the decentralised adaptive PD of Seraji 1989 has the same structure)
+
+    dI^/dt = gamma v.s - sigma (I^ - I0),     dd^/dt = gamma_d s - sigma d^,
+
+so the plant's error dynamics converge to the reference model's, whatever
+the segment's inertia, its load or the motion's speed. For robustness under
+contacts and impacts the estimates leak towards their nominal values
+(sigma-modification, Ioannou and Kokotovic 1983) and are projected onto
+bounded sets: I^ in [I0 / 4, 8 I0], |d^| below half the joint's torque limit.
+The nominal I0 is MuJoCo's composite inertia for the dof.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+SETTLE_2PCT = 5.8339  # w * t_s at which a critically damped system stays within 2 %
+INERTIA_BOUNDS = (0.5, 2.0)  # projection of I^ relative to I0
+LEAKAGE = 2.0  # 1/s: sigma-modification rate towards the nominal estimate
+DEAD_ZONE = 0.03  # rad (or m) of filtered error, |s| / w, below which nothing adapts
+LOAD_RATE = 0.2  # scales gamma_d; 0 turns the load estimate off
+ADAPT_RATE = 0.2  # relative adaptation rate per unit w at the reference error
+REFERENCE_ERROR = 0.1  # rad (or m): the error at which ADAPT_RATE applies
+
+
+def omega_for(settling_time: np.ndarray | float) -> np.ndarray:
+    """Natural frequency of a critically damped model settling (2 %) in ``settling_time``."""
+    return SETTLE_2PCT / np.asarray(settling_time, dtype=float)
+
+
+def propagate(err: np.ndarray, derr: np.ndarray, omega: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact step of e'' + 2 w e' + w^2 e = 0 over dt (stable for any w dt).
+
+    ``omega`` broadcasts against the leading axes of ``err``.
+    """
+    w = np.asarray(omega, dtype=float)
+    while w.ndim < err.ndim:
+        w = w[..., None]
+    decay = np.exp(-w * dt)
+    c1 = derr + w * err
+    new_err = (err + c1 * dt) * decay
+    new_derr = (c1 - w * (err + c1 * dt)) * decay
+    return new_err, new_derr
+
+
+def model_acceleration(err: np.ndarray, derr: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    w = np.asarray(omega, dtype=float)
+    while w.ndim < err.ndim:
+        w = w[..., None]
+    return -2.0 * w * derr - w * w * err
+
+
+class AdaptiveServo:
+    """Inertia and load estimates for a batch of servos, each with ``dofs`` dofs.
+
+    ``nominal`` (n,) is I0; ``limits`` (n,) caps |d^|. Call ``gains`` for kp, kv
+    and ``update`` once per control step with the model-following errors.
+    """
+
+    def __init__(self, nominal: np.ndarray, limits: np.ndarray, dofs: int) -> None:
+        self.nominal = np.asarray(nominal, dtype=float).copy()
+        self.inertia = self.nominal.copy()
+        self.load = np.zeros((len(self.nominal), dofs))
+        self.limits = np.asarray(limits, dtype=float)
+        self._low, self._high = INERTIA_BOUNDS[0] * self.nominal, INERTIA_BOUNDS[1] * self.nominal
+        self._load_cap = 0.5 * self.limits[:, None]
+
+    def gains(self, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.inertia * omega * omega, 2.0 * self.inertia * omega
+
+    def drive(self, omega: np.ndarray, e: np.ndarray, de: np.ndarray, extra_acc: np.ndarray) -> np.ndarray:
+        """v of the law above, (n, dofs)."""
+        w = omega[:, None]
+        return extra_acc + 2.0 * w * de + w * w * e
+
+    def update(self, omega: np.ndarray, e: np.ndarray, de: np.ndarray, v: np.ndarray, dt: float,
+               active: np.ndarray) -> None:
+        """One Euler step of the adaptation laws; rows where ``active`` is False hold still."""
+        s = de + omega[:, None] * e
+        # Dead zone: tracking noise and unmodelled coupling must not pump the gains.
+        size = np.sqrt(np.einsum("ij,ij->i", s, s)) / omega
+        keep = active * np.clip(1.0 - DEAD_ZONE / np.maximum(size, 1e-12), 0.0, 1.0)
+        vs = np.einsum("ij,ij->i", v, s) * keep
+        # gamma normalised so that at an error of REFERENCE_ERROR the estimate moves ADAPT_RATE*w relative.
+        w2 = omega * omega
+        d_inertia = (ADAPT_RATE / REFERENCE_ERROR ** 2) * self.nominal * vs / w2 - LEAKAGE * (self.inertia - self.nominal)
+        self.inertia = np.clip(self.inertia + dt * active * d_inertia, self._low, self._high)
+        # gamma_d: at that error, d^ builds up the PD torque I0 w^2 e within about 1 / (ADAPT_RATE w).
+        gamma_d = (LOAD_RATE * ADAPT_RATE * dt) * self.nominal * w2 * keep
+        self.load += gamma_d[:, None] * s - (LEAKAGE * dt) * active[:, None] * self.load
+        np.clip(self.load, -self._load_cap, self._load_cap, out=self.load)

@@ -1,0 +1,53 @@
+"""What changes during a run: animated strengths and impulse events."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .body_parts import GROUPS
+from .errors import InvalidSetting
+
+
+def control_frames(frame_start: float, frame_end: float, fps: float, control_rate: float = 100.0) -> np.ndarray:
+    """Scene frames (fractional) of every control step of a range, where animated settings are read."""
+    dt = 1.0 / control_rate
+    steps = int(np.floor((frame_end - frame_start) / fps / dt + 1e-9))
+    return frame_start + np.arange(steps + 1) * dt * fps
+
+
+@dataclass(frozen=True)
+class StrengthSchedule:
+    """Strength multipliers at every control step (K+1 values each).
+
+    ``joint`` is the global strength (it also scales the root), ``root`` the
+    root actuator's own, ``parts`` one column per body part in GROUPS order.
+    """
+
+    joint: np.ndarray
+    root: np.ndarray
+    parts: np.ndarray
+
+    @classmethod
+    def constant(cls, steps: int, joint: float = 1.0, root: float = 1.0,
+                 parts: tuple[float, ...] = (1.0,) * len(GROUPS)) -> "StrengthSchedule":
+        return cls(np.full(steps + 1, float(joint)), np.full(steps + 1, float(root)),
+                   np.tile(np.asarray(parts, dtype=float), (steps + 1, 1)))
+
+    def check(self, steps: int) -> None:
+        shapes = {"joint": (steps + 1,), "root": (steps + 1,), "parts": (steps + 1, len(GROUPS))}
+        for name, shape in shapes.items():
+            value = getattr(self, name)
+            if np.shape(value) != shape:
+                raise InvalidSetting(f"strength schedule '{name}' has shape {np.shape(value)}, expected {shape}")
+            if not np.all(np.isfinite(value)) or np.any(np.asarray(value) < 0):
+                raise InvalidSetting(f"strength schedule '{name}' must be finite and >= 0")
+
+
+@dataclass(frozen=True)
+class Impulse:
+    """A hit: ``impulse`` N*s (world vector) on ``bone`` at scene ``frame``."""
+
+    frame: float
+    bone: str
+    impulse: tuple[float, float, float] = field(default=(0.0, 0.0, 0.0))
