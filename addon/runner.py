@@ -8,7 +8,8 @@ import numpy as np
 
 from ..sim import SimSettings, pipeline
 from ..sim.errors import StuntDoubleError
-from . import bake, rig
+from ..sim.schedule import Impulse, StrengthSchedule, control_frames
+from . import animated, bake, rig
 
 VERSION = "0.1.0"
 
@@ -37,6 +38,23 @@ def settings_from_props(props) -> SimSettings:
         root_stiffness=props.root_stiffness, root_damping=props.root_damping,
         use_root_actuator=props.use_root_actuator, joint_strength=props.joint_strength,
         friction=props.friction, blend_in=props.blend_in, blend_out=props.blend_out,
+        gain_mode=props.gain_mode, settling_time=props.settling_time,
+        root_settling_time=props.root_settling_time, root_strength=props.root_strength,
+        recover_frames=props.recover_frames, part_strength=tuple(props.part_strength),
+        part_settling_time=tuple(props.part_settling_time),
+        part_overrides=tuple((b.name, b.part) for b in props.bone_parts if b.part != "AUTO"),
+    )
+
+
+def strength_schedule(obj, frame_start: int, frame_end: int, fps: float, settings: SimSettings) -> StrengthSchedule:
+    """Global, root and per-part strength at every control step, from their F-curves."""
+    frames = control_frames(frame_start, frame_end, fps, settings.control_rate)
+    path = "stunt_double."
+    return StrengthSchedule(
+        joint=animated.sample(obj, path + "joint_strength", frames, settings.joint_strength),
+        root=animated.sample(obj, path + "root_strength", frames, settings.root_strength),
+        parts=np.stack([animated.sample(obj, path + "part_strength", frames, settings.part_strength[i], index=i)
+                        for i in range(len(settings.part_strength))], axis=1),
     )
 
 
@@ -68,7 +86,8 @@ class SimulationJob:
     clean cancel.
     """
 
-    def __init__(self, scene, obj, frame_start: int, frame_end: int, settings: SimSettings) -> None:
+    def __init__(self, scene, obj, frame_start: int, frame_end: int, settings: SimSettings,
+                 impulses: tuple[Impulse, ...] = ()) -> None:
         self.started = time.perf_counter()
         self.scene = scene
         self.object_name = obj.name
@@ -77,8 +96,9 @@ class SimulationJob:
         self.rig = _sample_without_previous_bake(scene, obj, frame_start, frame_end)
         self.timings["sample"] = time.perf_counter() - self.started
         t = time.perf_counter()
+        schedule = strength_schedule(obj, frame_start, frame_end, self.rig.fps, settings)
         self.sim = pipeline.prepare(self.rig.skeleton, self.rig.frames, self.rig.fps, self.rig.world_rot,
-                                    self.rig.world_heads, frame_start, frame_end, settings)
+                                    self.rig.world_heads, frame_start, frame_end, settings, schedule, impulses)
         self.timings["build"] = time.perf_counter() - t
 
     @property
@@ -112,7 +132,7 @@ class SimulationJob:
                 "small_glitches": _by_bone(self.sim.ref.small_glitches, self.rig.skeleton.names),
                 "root_bone": self.rig.skeleton.names[0], "floor_height": float(self.sim.h.floor_height),
                 "root_height_start": run.report.root_height_start, "root_height_end": run.report.root_height_end,
-                "settings": {k: (float(v) if not isinstance(v, bool) else int(v)) for k, v in vars(s).items()}}
+                "settings": _settings_record(s)}
         action, _, _ = bake.write_bake(obj, self.rig, frames, channels, s.blend_in, s.blend_out, meta)
         self.timings["bake"] = time.perf_counter() - t
         summary = RunSummary(
@@ -127,6 +147,23 @@ class SimulationJob:
         props.last_range = (summary.frame_start, summary.frame_end)
         props.has_result = True
         return summary
+
+
+def _settings_record(s: SimSettings) -> dict:
+    """Settings as ID-property-friendly values (numbers, strings, number lists)."""
+    out = {}
+    for k, v in vars(s).items():
+        if isinstance(v, bool):
+            out[k] = int(v)
+        elif isinstance(v, (int, float)):
+            out[k] = float(v)
+        elif isinstance(v, str):
+            out[k] = v
+        elif k == "part_overrides":
+            out[k] = {bone: group for bone, group in v}
+        else:
+            out[k] = [float(x) for x in v]
+    return out
 
 
 def _by_bone(glitches, names) -> dict:

@@ -15,8 +15,8 @@ import numpy as np
 
 from . import anthropometry as anth
 from . import quat
-from .body_parts import BonePart, recognise
-from .errors import InvalidSkeleton
+from .body_parts import GROUPS, BonePart, recognise
+from .errors import InvalidSetting, InvalidSkeleton
 from .skeleton import Skeleton
 
 ROOT_TARGET = "stunt_double_root_target"
@@ -34,6 +34,7 @@ class Humanoid:
     model: mujoco.MjModel
     skeleton: Skeleton
     parts: list[BonePart]
+    groups: list[str]             # body part per bone for gains (recognised, then the user's overrides)
     body_ids: np.ndarray          # (n,) MuJoCo body of each bone
     joint_zero: np.ndarray        # (n-1, 4) rest-relative rotation at which each ball joint reads identity
     joint_ids: np.ndarray         # (n-1,) ball joint of bones 1..n-1
@@ -72,7 +73,8 @@ def figure_height(skeleton: Skeleton, world_heads: np.ndarray) -> float:
 
 def build_humanoid(skeleton: Skeleton, world_rot: np.ndarray, world_heads: np.ndarray,
                    joint_quats: np.ndarray, root_qpos: np.ndarray, *, body_mass: float = 70.0,
-                   control_dt: float = 0.01, substeps: int = 4, friction: float = 1.0) -> Humanoid:
+                   control_dt: float = 0.01, substeps: int = 4, friction: float = 1.0,
+                   part_overrides: dict[str, str] | None = None) -> Humanoid:
     """Build the model.
 
     ``world_rot`` (F, n, 3, 3) and ``world_heads`` (F, n, 3) are the captured
@@ -86,6 +88,12 @@ def build_humanoid(skeleton: Skeleton, world_rot: np.ndarray, world_heads: np.nd
     height = figure_height(skeleton, world_heads) + anth.HEAD_TOP
     scale = height / anth.REFERENCE_HEIGHT
     parts = recognise(skeleton.names, skeleton.parents, world_heads[0])
+    groups = [p.group for p in parts]
+    for bone, group in (part_overrides or {}).items():
+        if group not in GROUPS:
+            raise InvalidSetting.choice(f"body part of bone '{bone}'", group, GROUPS)
+        if bone in skeleton.index:  # bones that are not simulated have nothing to assign
+            groups[skeleton.index[bone]] = group
 
     spec = mujoco.MjSpec()
     spec.modelname = "stunt_double"
@@ -179,7 +187,7 @@ def build_humanoid(skeleton: Skeleton, world_rot: np.ndarray, world_heads: np.nd
     root_joint = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "root")
     r_q, r_d = model.jnt_qposadr[root_joint], model.jnt_dofadr[root_joint]
     return Humanoid(
-        spec=spec, model=model, skeleton=skeleton, parts=parts, body_ids=body_ids, joint_zero=center, joint_ids=joint_ids,
+        spec=spec, model=model, skeleton=skeleton, parts=parts, groups=groups, body_ids=body_ids, joint_zero=center, joint_ids=joint_ids,
         joint_qpos=qadr[:, None] + np.arange(4), joint_dofs=dadr[:, None] + np.arange(3),
         root_qpos=r_q + np.arange(7), root_dofs=r_d + np.arange(6),
         root_actuators=np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, f"root_{a}")

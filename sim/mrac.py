@@ -30,7 +30,8 @@ the decentralised adaptive PD of Seraji 1989 has the same structure)
 
     dI^/dt = gamma v.s - sigma (I^ - I0),     dd^/dt = gamma_d s - sigma d^,
 
-so the plant's error dynamics converge to the reference model's, whatever
+(normalised by 1 + (|s| / (w e_ref))^2 so that large transients adapt no
+faster than small ones), so the plant's error dynamics converge to the reference model's, whatever
 the segment's inertia, its load or the motion's speed. For robustness under
 contacts and impacts the estimates leak towards their nominal values
 (sigma-modification, Ioannou and Kokotovic 1983) and are projected onto
@@ -45,7 +46,7 @@ SETTLE_2PCT = 5.8339  # w * t_s at which a critically damped system stays within
 INERTIA_BOUNDS = (0.5, 2.0)  # projection of I^ relative to I0
 LEAKAGE = 2.0  # 1/s: sigma-modification rate towards the nominal estimate
 DEAD_ZONE = 0.03  # rad (or m) of filtered error, |s| / w, below which nothing adapts
-LOAD_RATE = 0.2  # scales gamma_d; 0 turns the load estimate off
+LOAD_RATE = 0.0  # scales gamma_d; the load estimate integrates transients (windup), so it is off by default
 ADAPT_RATE = 0.2  # relative adaptation rate per unit w at the reference error
 REFERENCE_ERROR = 0.1  # rad (or m): the error at which ADAPT_RATE applies
 
@@ -107,6 +108,8 @@ class AdaptiveServo:
         # Dead zone: tracking noise and unmodelled coupling must not pump the gains.
         size = np.sqrt(np.einsum("ij,ij->i", s, s)) / omega
         keep = active * np.clip(1.0 - DEAD_ZONE / np.maximum(size, 1e-12), 0.0, 1.0)
+        # Normalised gradient: a big transient (a step, a hit) adapts no faster than REFERENCE_ERROR does.
+        keep = keep / (1.0 + (size / REFERENCE_ERROR) ** 2)
         vs = np.einsum("ij,ij->i", v, s) * keep
         # gamma normalised so that at an error of REFERENCE_ERROR the estimate moves ADAPT_RATE*w relative.
         w2 = omega * omega

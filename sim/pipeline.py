@@ -34,7 +34,8 @@ def prepare(skeleton: Skeleton, frames: np.ndarray, fps: float, world_rot: np.nd
     humanoid = build_humanoid(skeleton, reference.world_rot, reference.world_heads, reference.joint_quats,
                               np.concatenate([reference.root_pos, reference.root_quat], axis=1),
                               body_mass=settings.body_mass, control_dt=settings.control_dt,
-                              substeps=settings.substeps, friction=settings.friction)
+                              substeps=settings.substeps, friction=settings.friction,
+                              part_overrides=dict(settings.part_overrides))
     return Simulation(humanoid, reference.with_joint_zero(humanoid.joint_zero), settings, schedule, tuple(impulses))
 
 

@@ -26,6 +26,7 @@ class SimSettings:
     part_settling_time: tuple = (0.0,) * 6      # 0 = the global settling time
     root_strength: float = 1.0
     recover_frames: float = 10.0      # frames before the end where the figure returns to the capture
+    part_overrides: tuple = ()        # ((bone, group), ...): the user's body-part assignments
     use_root_actuator: bool = True
     joint_strength: float = 1.0       # 0 = limp ragdoll; also scales the root actuator
     feedforward: bool = True          # inverse dynamics of the capture on the joints

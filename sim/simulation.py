@@ -42,7 +42,9 @@ from .schedule import Impulse, StrengthSchedule
 from .settings import SimSettings
 
 ADAPT_EVERY = 4  # control steps per adaptation update: the estimates move far slower than 100 Hz
-OMEGA_DT_MAX = 0.8  # the recover window stiffens servos up to this w * control dt
+# A servo cannot settle in fewer than this many control periods: a 100 Hz loop holds t_s >= 0.06 s.
+MIN_SETTLING_PERIODS = 6
+OMEGA_DT_MAX = mrac.SETTLE_2PCT / MIN_SETTLING_PERIODS  # the same bound as w * control dt
 MAX_SPEED = 200.0   # rad/s or m/s in any dof: nothing human moves this fast
 ProgressCallback = Callable[[float], bool]  # fraction done -> keep going?
 
@@ -81,14 +83,15 @@ class Gains:
         self.adapts = self.inertia > 4.0 * armature
         self.root_inertia = np.array([humanoid.total_mass, float(m.dof_M0[humanoid.root_dofs[3:]].mean())])
         self.adaptive = settings.gain_mode == "ADAPTIVE"
-        groups = np.array([GROUPS.index(p.group) for p in humanoid.parts[1:]], dtype=int)
+        groups = np.array([GROUPS.index(grp) for grp in humanoid.groups[1:]], dtype=int)
         self.groups = groups
         if self.adaptive:
             ts = np.asarray(settings.part_settling_time, dtype=float)[groups]
             ts = np.where(ts > 0, ts, settings.settling_time)
-            self.omega = mrac.omega_for(ts)
+            shortest = MIN_SETTLING_PERIODS * settings.control_dt
+            self.omega = mrac.omega_for(np.maximum(ts, shortest))
             self.zeta = np.ones(len(groups))
-            self.root_omega = np.full(2, float(mrac.omega_for(settings.root_settling_time)))
+            self.root_omega = np.full(2, float(mrac.omega_for(max(settings.root_settling_time, shortest))))
             self.root_zeta = np.ones(2)
         else:
             self.omega = np.full(len(groups), 2 * np.pi * settings.joint_stiffness)
@@ -160,7 +163,6 @@ class Simulation:
         self._last_strength = None
         self._gains_dirty = True
         self._hit_bodies: list[int] = []
-        self._omega_cap = np.full(nj + 2, OMEGA_DT_MAX / reference.dt)
         self._q_target, self._q_conj = np.zeros(4), np.zeros(4)
         self._v_local, self._ctrl, self._root_err = np.zeros(3), np.zeros(6), np.zeros((2, 3))
         self._root_derr = np.zeros((2, 3))
@@ -194,14 +196,17 @@ class Simulation:
         mujoco.mj_forward(self.model, d)
 
     def set_plant_state(self, joint_quats: np.ndarray | None = None, joint_angvel: np.ndarray | None = None) -> None:
-        """Start the figure away from the capture (tests, continuing a run); the model starts with it."""
+        """Start the figure away from the capture (tests, continuing a run).
+
+        The reference model stays on the capture: the servos' own error dynamics
+        are then the critically damped settling-time response.
+        """
         d, h = self.data, self.h
         if joint_quats is not None:
             d.qpos[h.joint_qpos] = joint_quats
         if joint_angvel is not None:
             d.qvel[h.joint_dofs] = joint_angvel
         mujoco.mj_forward(self.model, d)
-        self._seed_model(np.ones(len(self.eps), dtype=bool), self.k)
         self._record(self.k)
 
     def _record(self, k: int) -> None:
@@ -268,9 +273,6 @@ class Simulation:
         if phase > 0.0:
             # Stiffen as the window closes, but not past what a 100 Hz loop holds.
             omega = np.maximum(omega, np.minimum(omega * (1.0 + _smoothstep(phase)), OMEGA_DT_MAX / self.ref.dt))
-        if g.adaptive:
-            # Never let an inertia estimate push a servo past the loop's bandwidth either.
-            omega = np.minimum(omega, self._omega_cap)
         e_m, de_m, dde_m = self._model_errors(k, omega)
 
         q_now, w_now = self._joint_qpos(), self._joint_qvel()
@@ -335,7 +337,6 @@ class Simulation:
             de_all = np.concatenate([w_m - w_now, root_de])
             v = self.servo.drive(omega, e_all, de_all, dde_m)
             self.servo.update(omega, e_all, de_all, v, ADAPT_EVERY * self.ref.dt, active)
-            self._omega_cap = OMEGA_DT_MAX / self.ref.dt * np.sqrt(self.servo.nominal / self.servo.inertia)
         # Apply this interval's hits, clear the last one's.
         if self._hit_bodies:
             d.xfrc_applied[self._hit_bodies] = 0.0
@@ -386,7 +387,13 @@ class Simulation:
                 ff += self.servo.load[nj:].ravel()
                 e[0] = t.root_pos[k] + er[0] - d.qpos[h.root_qpos[:3]]
                 mujoco.mju_subQuat(e[1], q_target, d.qpos[h.root_qpos[3:]])
-            d.qfrc_applied[h.root_dofs] = strength * ff
+            # Like the actuator's force range, the virtual force has a ceiling.
+            ff *= strength
+            for part, limit in ((slice(0, 3), g.root_limits[0]), (slice(3, 6), g.root_limits[1])):
+                size = np.sqrt(ff[part] @ ff[part])
+                if size > limit:
+                    ff[part] *= limit / size
+            d.qfrc_applied[h.root_dofs] = ff
         else:
             d.qfrc_applied[h.root_dofs] = 0.0
         de = self._root_derr
