@@ -2,7 +2,9 @@
 
     blender -b shot.blend -c stunt_double simulate --armature NAME --start 1 --end 120 \\
         [--joint-strength 0.8] [--no-root-actuator] [--blend-in 5] [--blend-out 5] \\
-        [--body-mass 80] [--joint-stiffness 12] [--root-stiffness 4] [--output out.blend]
+        [--body-mass 80] [--joint-stiffness 12] [--root-stiffness 4] \\
+        [--gain-mode ADAPTIVE|MANUAL] [--settling-time 0.1] [--root-settling-time 0.2] \\
+        [--root-strength 1] [--recover-frames 10] [--output out.blend]
 
 Overrides are stored on the armature's Stunt Double settings (so the file
 remembers what was baked), the simulation runs with progress on stdout, and the
@@ -33,9 +35,18 @@ _OVERRIDES = {
     "joint_strength": "joint_strength",
     "blend_in": "blend_in",
     "blend_out": "blend_out",
+    "gain_mode": "gain_mode",
+    "settling_time": "settling_time",
+    "root_settling_time": "root_settling_time",
+    "root_strength": "root_strength",
+    "recover_frames": "recover_frames",
 }
+# Everything runner.settings_from_props reads.
 _SETTING_FIELDS = ("body_mass", "joint_stiffness", "joint_damping", "root_stiffness", "root_damping",
-                   "use_root_actuator", "joint_strength", "friction", "blend_in", "blend_out")
+                   "use_root_actuator", "joint_strength", "friction", "blend_in", "blend_out",
+                   "gain_mode", "settling_time", "root_settling_time", "root_strength", "recover_frames",
+                   "part_strength", "part_settling_time", "bone_parts")
+GAIN_MODES = ("ADAPTIVE", "MANUAL")
 
 
 class _Exit(Exception):
@@ -79,8 +90,23 @@ def build_parser() -> argparse.ArgumentParser:
                      help="first frame (default: the armature's custom range, else preview/scene range)")
     sim.add_argument("--end", type=int, metavar="E", help="last frame (default: as for --start)")
     sim.add_argument("--body-mass", type=float, metavar="KG", help="total body mass in kg")
-    sim.add_argument("--joint-stiffness", type=float, metavar="HZ", help="joint servo natural frequency in Hz")
-    sim.add_argument("--root-stiffness", type=float, metavar="HZ", help="root actuator natural frequency in Hz")
+    sim.add_argument("--gain-mode", type=str.upper, choices=GAIN_MODES,
+                     help="ADAPTIVE: gains adapt online to reach a settling time (the default); "
+                          "MANUAL: fixed stiffness and damping")
+    sim.add_argument("--settling-time", type=float, metavar="S",
+                     help="ADAPTIVE: seconds for a joint to settle (2 %%) onto the capture after a disturbance "
+                          "(0.02-5; shorter follows the capture, longer lets the world push the figure around)")
+    sim.add_argument("--root-settling-time", type=float, metavar="S",
+                     help="ADAPTIVE: the same for the root (hips) actuator, in seconds (0.02-5)")
+    sim.add_argument("--joint-stiffness", type=float, metavar="HZ",
+                     help="MANUAL: joint servo natural frequency in Hz")
+    sim.add_argument("--root-stiffness", type=float, metavar="HZ",
+                     help="MANUAL: root actuator natural frequency in Hz")
+    sim.add_argument("--root-strength", type=float, metavar="X",
+                     help="multiplier on the root virtual actuator (0-10)")
+    sim.add_argument("--recover-frames", type=float, metavar="N",
+                     help="frames before the end over which the figure is brought back onto the capture "
+                          "(0 turns it off)")
     sim.add_argument("--joint-strength", type=float, metavar="X",
                      help="multiplier on all servo gains; 0 makes a limp ragdoll")
     sim.add_argument("--no-root-actuator", dest="use_root_actuator", action="store_false", default=None,

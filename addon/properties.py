@@ -1,8 +1,11 @@
 """Per-object Stunt Double settings (``Object.stunt_double``), saved with the .blend.
 
-The simulation settings are animatable (the Blender default for PropertyGroup
-properties), the result fields are written by ``runner.SimulationJob.finish``
-and are not. Hard limits match ``sim.settings.SimSettings`` so the UI can never
+The strengths (joint, root, per part) are animatable and followed at every
+control step (``runner.strength_schedule``). The gain mode, the settling
+times, the recover window and the bone assignments are read once per run, so
+they offer no keyframes; the older settings keep Blender's default (animatable,
+the value at the run's start is used). The result fields are written by
+``runner.SimulationJob.finish`` and are not animatable. Hard limits match ``sim.settings.SimSettings`` so the UI can never
 produce a value the core rejects; soft limits keep the sliders in a useful span.
 
 (No ``from __future__ import annotations`` here: older Blenders need the
@@ -10,9 +13,51 @@ property annotations as objects, not strings.)
 """
 
 import bpy
-from bpy.props import BoolProperty, FloatProperty, IntProperty, IntVectorProperty, PointerProperty
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, FloatVectorProperty,
+                       IntProperty, IntVectorProperty, PointerProperty, StringProperty)
 
 _RESULT = set()  # result fields: not animatable, still saved with the file
+_STATIC = set()  # settings read once per run: no keyframe dot (a key would be ignored)
+
+# Per-part settings, in the order of sim.body_parts.GROUPS.
+PART_GROUPS = ("spine", "head", "arm_l", "arm_r", "leg_l", "leg_r")
+PART_LABELS = ("Spine", "Neck/Head", "Left Arm", "Right Arm", "Left Leg", "Right Leg")
+
+
+def _time_unit() -> dict:
+    """``unit='TIME_ABSOLUTE'`` (seconds, whatever the frame rate) where this Blender knows it."""
+    try:
+        units = bpy.types.FloatProperty.bl_rna.properties["unit"].enum_items.keys()
+    except (AttributeError, KeyError):
+        return {}
+    return {"unit": 'TIME_ABSOLUTE'} if 'TIME_ABSOLUTE' in units else {}
+
+
+_SECONDS = _time_unit()
+
+GAIN_MODES = (
+    ('ADAPTIVE', "Adaptive", "Gains adapt online (model-reference adaptive PD); you set a settling time"),
+    ('MANUAL', "Manual", "Fixed stiffness and damping"),
+)
+PART_ITEMS = (
+    ('AUTO', "Auto", "Recognised from the bone's name or, failing that, the skeleton's topology"),
+    *((g, label, f"Treat this bone as part of the {label.lower()}") for g, label in zip(PART_GROUPS, PART_LABELS)),
+)
+
+
+class StuntDoubleBonePart(bpy.types.PropertyGroup):
+    """One deform bone's body-part assignment (filled by Refresh Body Parts)."""
+
+    name: StringProperty(
+        name="Bone",
+        description="Name of the deform bone",
+        default="",
+    )
+    part: EnumProperty(
+        name="Body Part",
+        description="Body part whose strength and settling time this bone uses",
+        items=PART_ITEMS, default='AUTO', options=_STATIC,
+    )
 
 
 class StuntDoubleSettings(bpy.types.PropertyGroup):
@@ -44,20 +89,44 @@ class StuntDoubleSettings(bpy.types.PropertyGroup):
     # Joint servos ---------------------------------------------------------------------------
     joint_stiffness: FloatProperty(
         name="Joint Stiffness",
-        description="Natural frequency of the joint servos in Hz: higher follows the capture more "
+        description="Manual gains: natural frequency of the joint servos in Hz: higher follows the capture more "
                     "tightly, lower looks looser and heavier",
         default=10.0, min=0.0, max=40.0, soft_max=25.0, precision=2,
     )
     joint_damping: FloatProperty(
         name="Joint Damping",
-        description="Damping ratio of the joint servos: 1 is critically damped, below 1 overshoots "
+        description="Manual gains: damping ratio of the joint servos: 1 is critically damped, below 1 overshoots "
                     "and wobbles, above 1 is sluggish",
         default=1.0, min=0.0, max=10.0, soft_max=3.0, precision=2,
     )
     joint_strength: FloatProperty(
         name="Joint Strength",
-        description="Multiplier on all servo gains (joints and root); 0 makes a limp ragdoll",
+        description="Multiplier on all servo gains (joints and root); 0 makes a limp ragdoll. Key it "
+                    "to go limp and recover during the range",
         default=1.0, min=0.0, max=10.0, soft_min=0.0, soft_max=2.0, precision=2,
+    )
+
+    # Gain mode ------------------------------------------------------------------------------
+    gain_mode: EnumProperty(
+        name="Gains",
+        description="How the servo gains are chosen",
+        items=GAIN_MODES, default='ADAPTIVE', options=_STATIC,
+    )
+    settling_time: FloatProperty(
+        name="Settling Time",
+        description="Adaptive gains: time in seconds for a joint to settle (2 %) onto the capture after a "
+                    "disturbance; shorter follows the capture, longer lets the world push the figure around "
+                    "(the 100 Hz controller holds 0.06 s at the shortest)",
+        default=0.1, min=0.02, max=5.0, soft_min=0.03, soft_max=1.0, step=1, precision=3,
+        options=_STATIC, **_SECONDS,
+    )
+    root_settling_time: FloatProperty(
+        name="Root Settling Time",
+        description="Adaptive gains: time in seconds for the root (hips) to settle (2 %) onto the capture "
+                    "after a disturbance; shorter holds the figure on the capture's path, longer lets it "
+                    "be pushed off it",
+        default=0.2, min=0.02, max=5.0, soft_min=0.03, soft_max=1.0, step=1, precision=3,
+        options=_STATIC, **_SECONDS,
     )
 
     # Root actuator --------------------------------------------------------------------------
@@ -69,13 +138,53 @@ class StuntDoubleSettings(bpy.types.PropertyGroup):
     )
     root_stiffness: FloatProperty(
         name="Root Stiffness",
-        description="Natural frequency of the root actuator in Hz",
+        description="Manual gains: natural frequency of the root actuator in Hz",
         default=5.0, min=0.0, max=40.0, soft_max=20.0, precision=2,
     )
     root_damping: FloatProperty(
         name="Root Damping",
-        description="Damping ratio of the root actuator: 1 is critically damped",
+        description="Manual gains: damping ratio of the root actuator: 1 is critically damped",
         default=1.0, min=0.0, max=10.0, soft_max=3.0, precision=2,
+    )
+    root_strength: FloatProperty(
+        name="Root Strength",
+        description="Multiplier on the root virtual actuator (on top of Joint Strength); 0 lets the hips "
+                    "go wherever the joints and the world take them",
+        default=1.0, min=0.0, max=10.0, soft_min=0.0, soft_max=2.0, precision=2,
+    )
+
+    # Body parts -----------------------------------------------------------------------------
+    part_strength: FloatVectorProperty(
+        name="Part Strength",
+        description="Multiplier on the servos of each body part (spine, neck/head, left arm, right arm, "
+                    "left leg, right leg), on top of Joint Strength; 0 makes that part limp",
+        size=6, default=(1.0,) * 6, min=0.0, max=10.0, soft_min=0.0, soft_max=2.0, precision=2,
+        subtype='NONE',
+    )
+    part_settling_time: FloatVectorProperty(
+        name="Part Settling Time",
+        description="Adaptive gains: settling time in seconds for each body part (spine, neck/head, left "
+                    "arm, right arm, left leg, right leg); 0 uses the global Settling Time",
+        size=6, default=(0.0,) * 6, min=0.0, max=5.0, soft_min=0.0, soft_max=1.0, step=1, precision=3,
+        subtype='NONE', options=_STATIC,
+    )
+    bone_parts: CollectionProperty(
+        type=StuntDoubleBonePart,
+        name="Bone Parts",
+        description="Body-part assignment per deform bone; bones left on Auto are recognised automatically",
+    )
+    bone_parts_index: IntProperty(
+        name="Active Bone Part",
+        description="Selected row of the bone list",
+        default=0, min=0, options=_RESULT,
+    )
+
+    # Recovery -------------------------------------------------------------------------------
+    recover_frames: FloatProperty(
+        name="Recover",
+        description="Frames before the range's end over which the figure is brought back onto the capture "
+                    "(stiffer servos, a smooth path to the captured pose at the end frame); 0 turns it off",
+        default=10.0, min=0.0, max=10000.0, soft_max=50.0, precision=1, options=_STATIC,
     )
 
     # Contact --------------------------------------------------------------------------------
@@ -135,9 +244,14 @@ class StuntDoubleSettings(bpy.types.PropertyGroup):
         description="Show the advanced settings",
         default=False, options=_RESULT,
     )
+    show_bone_parts: BoolProperty(
+        name="Bone Assignments",
+        description="Show the per-bone body-part assignments",
+        default=False, options=_RESULT,
+    )
 
 
-CLASSES = (StuntDoubleSettings,)
+CLASSES = (StuntDoubleBonePart, StuntDoubleSettings)
 
 
 def register() -> None:

@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import bpy
 
-from . import clear, export_mjcf, simulate
+from . import bone_parts, clear, export_mjcf, simulate
 
-CLASSES = (*simulate.CLASSES, *clear.CLASSES, *export_mjcf.CLASSES)
+CLASSES = (*simulate.CLASSES, *clear.CLASSES, *export_mjcf.CLASSES, *bone_parts.CLASSES)
 
 
 def register() -> None:

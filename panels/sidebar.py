@@ -8,6 +8,8 @@ from __future__ import annotations
 import bpy
 
 from ..addon import runner
+from ..addon.properties import PART_GROUPS, PART_LABELS
+from ..operators.bone_parts import STUNT_DOUBLE_OT_refresh_bone_parts, auto_part
 from ..operators.clear import STUNT_DOUBLE_OT_clear
 from ..operators.export_mjcf import STUNT_DOUBLE_OT_export_mjcf
 from ..operators.simulate import STUNT_DOUBLE_OT_simulate_range
@@ -77,18 +79,32 @@ def _draw_main(layout, context) -> None:
     layout.separator()
     layout.prop(props, "body_mass", text="Body Mass (kg)")
 
+    layout.separator()
+    row = layout.row()
+    row.use_property_split = False
+    row.prop(props, "gain_mode", expand=True)
+    adaptive = props.gain_mode == 'ADAPTIVE'
     col = layout.column(align=True)
-    col.prop(props, "joint_stiffness", text="Joint Stiffness (Hz)")
-    col.prop(props, "joint_damping", text="Damping Ratio")
+    if adaptive:
+        col.prop(props, "settling_time", text="Settling Time (s)")
+    else:
+        col.prop(props, "joint_stiffness", text="Joint Stiffness (Hz)")
+        col.prop(props, "joint_damping", text="Damping Ratio")
     layout.prop(props, "joint_strength", text="Strength")
 
     col = layout.column(align=True)
     col.prop(props, "use_root_actuator")
     sub = col.column(align=True)
     sub.active = props.use_root_actuator
-    sub.prop(props, "root_stiffness", text="Root Stiffness (Hz)")
-    sub.prop(props, "root_damping", text="Damping Ratio")
+    if adaptive:
+        sub.prop(props, "root_settling_time", text="Root Settling (s)")
+    else:
+        sub.prop(props, "root_stiffness", text="Root Stiffness (Hz)")
+        sub.prop(props, "root_damping", text="Damping Ratio")
+    sub.prop(props, "root_strength", text="Root Strength")
 
+    col = layout.column(align=True)
+    col.prop(props, "recover_frames", text="Recover (frames)")
     col = layout.column(align=True)
     col.prop(props, "blend_in", text="Blend In (frames)")
     col.prop(props, "blend_out", text="Out")
@@ -114,6 +130,96 @@ def _draw_main(layout, context) -> None:
     row = col.row(align=True)
     row.operator(STUNT_DOUBLE_OT_clear.bl_idname, text="Clear", icon='X')
     row.operator(STUNT_DOUBLE_OT_export_mjcf.bl_idname, text="Export MJCF", icon='EXPORT')
+
+
+class STUNT_DOUBLE_UL_bone_parts(bpy.types.UIList):
+    """Deform bones with their body-part assignment and, for Auto, the part recognised from the name."""
+
+    bl_idname = "STUNT_DOUBLE_UL_bone_parts"
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0, flt_flag=0):
+        try:
+            row = layout.row(align=True)
+            row.label(text=item.name, icon='BONE_DATA')
+            hint = _auto_label(item.name)
+            sub = row.row(align=True)
+            sub.active = item.part == 'AUTO'
+            sub.label(text=hint)
+            row.prop(item, "part", text="")
+        except Exception as ex:  # never break the list
+            layout.label(text=f"{ex}", icon='ERROR')
+
+
+def _auto_label(bone_name: str) -> str:
+    """The part recognised from the bone's name, as shown next to its Auto entry."""
+    try:
+        group = auto_part(bone_name)
+    except Exception:
+        group = None
+    if group is None:
+        return "auto: from topology"
+    return "auto: " + PART_LABELS[PART_GROUPS.index(group)]
+
+
+class STUNT_DOUBLE_PT_body_parts(_SidebarPanel, bpy.types.Panel):
+    bl_idname = "STUNT_DOUBLE_PT_body_parts"
+    bl_label = "Body Parts"
+    bl_parent_id = "STUNT_DOUBLE_PT_main"
+    bl_options = {'DEFAULT_CLOSED'}
+
+    @classmethod
+    def poll(cls, context):
+        return _armature(context) is not None
+
+    def draw(self, context):
+        _safe_draw(self.layout, _draw_body_parts, context)
+
+
+def _draw_body_parts(layout, context) -> None:
+    obj = _armature(context)
+    if obj is None:
+        return
+    props = obj.stunt_double
+    adaptive = props.gain_mode == 'ADAPTIVE'
+
+    # label | strength | settling-time override (0 = the global settling time)
+    col = layout.column(align=True)
+    split = col.split(factor=0.34)
+    split.label(text="Part")
+    row = split.row(align=True)
+    row.label(text="Strength")
+    row.label(text="Settling (s)" if adaptive else "Settling (Adaptive)")
+    for i, label in enumerate(PART_LABELS):
+        split = col.split(factor=0.34, align=True)
+        split.label(text=label)
+        row = split.row(align=True)
+        row.prop(props, "part_strength", index=i, text="")
+        sub = row.row(align=True)
+        sub.active = adaptive
+        sub.prop(props, "part_settling_time", index=i, text="")
+    if adaptive:
+        note = layout.row()
+        note.alignment = 'RIGHT'
+        note.label(text=f"Settling 0 = auto ({props.settling_time:.3g} s)")
+
+    # Per-bone assignments, collapsible; open state is props.show_bone_parts.
+    if hasattr(layout, "panel_prop"):  # Blender 4.1+ layout panels
+        header, body = layout.panel_prop(props, "show_bone_parts")
+        header.label(text=f"Bone Assignments ({len(props.bone_parts)})")
+    else:
+        box = layout.box()
+        box.prop(props, "show_bone_parts", emboss=False,
+                 text=f"Bone Assignments ({len(props.bone_parts)})",
+                 icon='TRIA_DOWN' if props.show_bone_parts else 'TRIA_RIGHT')
+        body = box if props.show_bone_parts else None
+    if body is None:
+        return
+    if len(props.bone_parts) == 0:
+        body.label(text="No bones listed yet: Refresh lists the deform bones", icon='INFO')
+    else:
+        body.template_list(STUNT_DOUBLE_UL_bone_parts.bl_idname, "", props, "bone_parts",
+                           props, "bone_parts_index", rows=6)
+    body.operator(STUNT_DOUBLE_OT_refresh_bone_parts.bl_idname, text="Refresh", icon='FILE_REFRESH')
 
 
 class STUNT_DOUBLE_PT_last_run(_SidebarPanel, bpy.types.Panel):
@@ -142,4 +248,4 @@ def _draw_last_run(layout, context) -> None:
     col.label(text=f"Time taken: {props.last_seconds:.2f} s", icon='TIME')
 
 
-CLASSES = (STUNT_DOUBLE_PT_main, STUNT_DOUBLE_PT_last_run)
+CLASSES = (STUNT_DOUBLE_UL_bone_parts, STUNT_DOUBLE_PT_main, STUNT_DOUBLE_PT_body_parts, STUNT_DOUBLE_PT_last_run)

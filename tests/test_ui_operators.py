@@ -390,6 +390,7 @@ def test_modal_escape_cancels_cleanly(ext, rig, monkeypatch):
 
 def test_modal_divergence_reports_once_and_changes_nothing(ext, rig):
     cls = importlib.import_module(ext + ".operators.simulate").STUNT_DOUBLE_OT_simulate_range
+    rig.stunt_double.gain_mode = "MANUAL"  # fixed gains: the adaptive ones would not diverge
     rig.stunt_double.joint_stiffness = 40.0
     rig.stunt_double.joint_damping = 0.0
     op, ctx = _fake_operator(cls), _fake_context(rig)
@@ -498,16 +499,21 @@ def test_sidebar_draws_in_every_state(rig):
     assert rig.name in labels
     assert any(x.startswith("Frames 1 - 90") for x in labels), labels
     props = {x[1] for x in log if x[0] == "prop"}
-    assert {"use_custom_range", "body_mass", "joint_stiffness", "joint_damping", "use_root_actuator",
-            "root_stiffness", "root_damping", "joint_strength", "blend_in", "blend_out"} <= props
+    assert {"use_custom_range", "body_mass", "gain_mode", "settling_time", "use_root_actuator",
+            "root_settling_time", "root_strength", "joint_strength", "recover_frames", "blend_in",
+            "blend_out"} <= props
+    assert not {"joint_stiffness", "joint_damping", "root_stiffness", "root_damping"} & props  # ADAPTIVE
     ops = {x[1] for x in log if x[0] == "operator"}
     assert ops == {"stunt_double.simulate_range", "stunt_double.clear", "stunt_double.export_mjcf"}
     assert _draw("STUNT_DOUBLE_PT_last_run") is None  # no result yet
 
     rig.stunt_double.use_custom_range = True
     rig.stunt_double.show_advanced = True
+    rig.stunt_double.gain_mode = "MANUAL"
     props = {x[1] for x in _draw("STUNT_DOUBLE_PT_main") if x[0] == "prop"}
-    assert {"frame_start", "frame_end", "friction"} <= props
+    assert {"frame_start", "frame_end", "friction", "joint_stiffness", "joint_damping", "root_stiffness",
+            "root_damping", "root_strength"} <= props
+    assert not {"settling_time", "root_settling_time"} & props
 
     rig.stunt_double.frame_start, rig.stunt_double.frame_end = 1, 20
     assert bpy.ops.stunt_double.simulate_range() == {"FINISHED"}
