@@ -105,17 +105,16 @@ class AdaptiveServo:
                active: np.ndarray) -> None:
         """One Euler step of the adaptation laws; rows where ``active`` is False hold still."""
         s = de + omega[:, None] * e
-        # Dead zone: tracking noise and unmodelled coupling must not pump the gains.
         size = np.sqrt(np.einsum("ij,ij->i", s, s)) / omega
-        keep = active * np.clip(1.0 - DEAD_ZONE / np.maximum(size, 1e-12), 0.0, 1.0)
-        # Normalised gradient: a big transient (a step, a hit) adapts no faster than REFERENCE_ERROR does.
-        keep = keep / (1.0 + (size / REFERENCE_ERROR) ** 2)
-        vs = np.einsum("ij,ij->i", v, s) * keep
-        # gamma normalised so that at an error of REFERENCE_ERROR the estimate moves ADAPT_RATE*w relative.
-        w2 = omega * omega
-        d_inertia = (ADAPT_RATE / REFERENCE_ERROR ** 2) * self.nominal * vs / w2 - LEAKAGE * (self.inertia - self.nominal)
-        self.inertia = np.clip(self.inertia + dt * active * d_inertia, self._low, self._high)
-        # gamma_d: at that error, d^ builds up the PD torque I0 w^2 e within about 1 / (ADAPT_RATE w).
-        gamma_d = (LOAD_RATE * ADAPT_RATE * dt) * self.nominal * w2 * keep
-        self.load += gamma_d[:, None] * s - (LEAKAGE * dt) * active[:, None] * self.load
-        np.clip(self.load, -self._load_cap, self._load_cap, out=self.load)
+        # Dead zone (tracking noise and unmodelled coupling must not pump the gains), then the
+        # normalised gradient (a big transient adapts no faster than REFERENCE_ERROR does).
+        keep = np.maximum(size - DEAD_ZONE, 0.0) / (np.maximum(size, 1e-12) * (1.0 + (size / REFERENCE_ERROR) ** 2))
+        keep *= active
+        gain = (ADAPT_RATE / REFERENCE_ERROR ** 2) * self.nominal / (omega * omega)
+        step = gain * np.einsum("ij,ij->i", v, s) * keep - LEAKAGE * active * (self.inertia - self.nominal)
+        self.inertia = np.clip(self.inertia + dt * step, self._low, self._high)
+        if LOAD_RATE:
+            # gamma_d: at that error, d^ builds up the PD torque I0 w^2 e within about 1 / (ADAPT_RATE w).
+            gamma_d = (LOAD_RATE * ADAPT_RATE * dt) * self.nominal * omega * omega * keep
+            self.load += gamma_d[:, None] * s - (LEAKAGE * dt) * active[:, None] * self.load
+            np.clip(self.load, -self._load_cap, self._load_cap, out=self.load)

@@ -26,6 +26,7 @@ settling time per body part).
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -160,7 +161,8 @@ class Simulation:
         self._weak = self._s_joint < 0.5
         self._root_weak = (self.schedule.joint * self.schedule.root < 0.5) & g.use_root
         self._any_weak = self._weak.any(axis=1) | self._root_weak
-        self._last_strength = None
+        self._strength_changed = np.ones(K + 1, dtype=bool)
+        self._strength_changed[1:] = np.any(self._s_joint[1:] != self._s_joint[:-1], axis=1)
         self._gains_dirty = True
         self._hit_bodies: list[int] = []
         self._q_target, self._q_conj = np.zeros(4), np.zeros(4)
@@ -281,7 +283,7 @@ class Simulation:
         else:
             q_m = quat.mul(t.joint_quats[k], quat.exp(e_m[:nj]))
             w_m = t.joint_angvel[k] + de_m[:nj]
-        err = _log_relative(q_now, q_m)
+        err = self._joint_error(q_m)
         inertia = self.servo.inertia[:nj] if g.adaptive else g.inertia
         wj = omega[:nj]
         kp = s_joint * inertia * wj * wj
@@ -298,7 +300,7 @@ class Simulation:
             ff += s_joint[:, None] * self._mq[h.joint_dofs]
         if not (self._model_zero and self._recover_from is None):
             ff += s_joint[:, None] * (inertia[:, None] * dde_m[:nj])
-        if g.adaptive:
+        if g.adaptive and mrac.LOAD_RATE:
             ff += s_joint[:, None] * self.servo.load[:nj]
         # Scale the whole joint torque into the muscle's limit: the spring through its target, the
         # damping through its coefficient (still implicit, never an explicit velocity feedback).
@@ -315,10 +317,9 @@ class Simulation:
         else:
             target = q_m
         # MuJoCo's coefficients change only with strength, recovery, adaptation or a saturated joint.
-        key = (k if (phase > 0.0 or g.adaptive or over.any() or self._gains_dirty) else None)
-        if key is not None or self._last_strength is not s_joint and not np.array_equal(self._last_strength, s_joint):
+        key = (k if (phase > 0.0 or over.any() or self._gains_dirty) else None)
+        if key is not None or self._strength_changed[k]:
             self._set_joint_gains(kp, kv)
-            self._last_strength = s_joint
             self._gains_dirty = over.any()
         self._set_joint_spring(target)
         self._set_joint_force(ff)
@@ -337,6 +338,8 @@ class Simulation:
             de_all = np.concatenate([w_m - w_now, root_de])
             v = self.servo.drive(omega, e_all, de_all, dde_m)
             self.servo.update(omega, e_all, de_all, v, ADAPT_EVERY * self.ref.dt, active)
+            self._gains_dirty = True
+            self._root_key = None
         # Apply this interval's hits, clear the last one's.
         if self._hit_bodies:
             d.xfrc_applied[self._hit_bodies] = 0.0
@@ -360,7 +363,7 @@ class Simulation:
         d.mocap_quat[h.mocap_id] = q_target
         inertia = self.servo.inertia[nj:] if g.adaptive else g.root_inertia
         key = (strength, float(omega[0]), float(omega[1]))
-        if g.adaptive or key != self._root_key:
+        if key != self._root_key:
             kp = strength * inertia * omega * omega
             kv = strength * 2.0 * g.root_zeta * inertia * omega
             act_kp = self._act_kp
@@ -383,23 +386,26 @@ class Simulation:
             ff = self._mq[:6].copy() if g.feedforward else np.zeros(6)  # root row of the inverse dynamics
             if not (self._model_zero and self._recover_from is None):
                 ff += (inertia[:, None] * dder).ravel()
-            if g.adaptive:
+            if g.adaptive and mrac.LOAD_RATE:
                 ff += self.servo.load[nj:].ravel()
+            if g.adaptive and k % ADAPT_EVERY == 0:
                 e[0] = t.root_pos[k] + er[0] - d.qpos[h.root_qpos[:3]]
                 mujoco.mju_subQuat(e[1], q_target, d.qpos[h.root_qpos[3:]])
             # Like the actuator's force range, the virtual force has a ceiling.
             ff *= strength
-            for part, limit in ((slice(0, 3), g.root_limits[0]), (slice(3, 6), g.root_limits[1])):
-                size = np.sqrt(ff[part] @ ff[part])
-                if size > limit:
-                    ff[part] *= limit / size
-            d.qfrc_applied[h.root_dofs] = ff
+            lin, rot = math.hypot(*ff[:3]), math.hypot(*ff[3:])
+            if lin > g.root_limits[0]:
+                ff[:3] *= g.root_limits[0] / lin
+            if rot > g.root_limits[1]:
+                ff[3:] *= g.root_limits[1] / rot
+            d.qfrc_applied[:6] = ff
         else:
             d.qfrc_applied[h.root_dofs] = 0.0
         de = self._root_derr
-        qv = d.qvel
-        de[0] = v_lin - qv[0:3]
-        de[1] = w_rot - qv[3:6]
+        if g.adaptive and k % ADAPT_EVERY == 0:
+            qv = d.qvel
+            de[0] = v_lin - qv[0:3]
+            de[1] = w_rot - qv[3:6]
         return e, de
 
     def _after_step(self, k: int) -> None:
@@ -420,6 +426,8 @@ class Simulation:
         m, d, h = self.model, self.data, self.h
         nj = len(h.joint_ids)
         jdofs = h.joint_dofs.ravel()
+        self._qpos_target = np.zeros(m.nq)
+        self._qvel_err = np.zeros(m.nv)
         ids = h.body_ids
         self._bodies = slice(int(ids[0]), int(ids[0]) + len(ids)) if np.array_equal(ids, ids[0] + np.arange(len(ids))) else ids
         contiguous = nj > 0 and (np.array_equal(h.joint_qpos.ravel(), h.joint_qpos[0, 0] + np.arange(4 * nj))
@@ -435,6 +443,16 @@ class Simulation:
             damp = m.dof_damping[v0:v0 + 3 * nj].reshape(nj, 3)
             self._joint_qpos = lambda: qv
             self._joint_qvel = lambda: vv
+            target_q = self._qpos_target[q0:q0 + 4 * nj].reshape(nj, 4)
+            err_v = self._qvel_err[v0:v0 + 3 * nj].reshape(nj, 3)
+
+            def joint_error(q_m):
+                # One C call differences every ball joint: rotvec of q^-1 q_m, in the joint frame.
+                target_q[:] = q_m
+                self._qpos_target[:7] = d.qpos[:7]
+                mujoco.mj_differentiatePos(m, self._qvel_err, 1.0, d.qpos, self._qpos_target)
+                return err_v
+            self._joint_error = joint_error
             self._set_joint_spring = lambda q: sv.__setitem__(slice(None), q)
             self._set_joint_force = lambda f: fv.__setitem__(slice(None), f)
 
@@ -445,6 +463,7 @@ class Simulation:
         else:
             self._joint_qpos = lambda: d.qpos[h.joint_qpos]
             self._joint_qvel = lambda: d.qvel[h.joint_dofs]
+            self._joint_error = lambda q_m: _log_relative(d.qpos[h.joint_qpos], q_m)
             self._set_joint_spring = lambda q: m.qpos_spring.__setitem__(h.joint_qpos, q)
             self._set_joint_force = lambda f: d.qfrc_applied.__setitem__(h.joint_dofs, f)
 
@@ -474,7 +493,8 @@ class Simulation:
             if d.time < self._expected_time(self.k):
                 # MuJoCo resets the state (and its clock) when it meets NaN or infinity.
                 self._diverged("MuJoCo found non-finite state and reset it")
-            if not np.abs(d.qvel).max() <= MAX_SPEED:  # also catches NaN
+            qvel = d.qvel
+            if not (-MAX_SPEED <= qvel.min() and qvel.max() <= MAX_SPEED):  # NaN fails both tests
                 self._diverged("runaway velocity")
             self._record(self.k)
         self.wall_time += time.perf_counter() - start

@@ -19,23 +19,23 @@ sys.path.insert(0, str(REPO / "tests"))
 sys.path.insert(0, str(REPO / "tools"))
 
 import blender_env  # noqa: E402
+import numpy as np  # noqa: E402
 import synth_bvh  # noqa: E402
 
 
-def raw_step_time(model, qpos, qvel, substeps: int) -> float:
-    """Plain mj_step on the same model, the same number of steps, from the states the run went through.
+def raw_step_time(sim) -> float:
+    """Plain mj_step on the same model for the same number of steps, no controller in the loop.
 
-    Restarting each control step from the recorded state keeps the contacts
-    (the expensive part) the same as in the controlled run; the state copy
-    is timed too, which only favours the controller.
+    It starts from the run's first state with the servos holding their first
+    targets (MuJoCo's springs and actuators, no Python), so the figure stands
+    on the floor with contacts much like the controlled run's.
     """
     import mujoco
-    data = mujoco.MjData(model)
+    sim._set_targets(0)  # springs, gains and the root target of the first step, then hands off
+    model, data = sim.model, sim.data
     t = time.perf_counter()
-    for k in range(len(qpos) - 1):
-        data.qpos[:] = qpos[k]
-        data.qvel[:] = qvel[k]
-        mujoco.mj_step(model, data, substeps)
+    for _ in range(sim.ref.steps):
+        mujoco.mj_step(model, data, sim.h.substeps)
     return time.perf_counter() - t
 
 
@@ -49,16 +49,22 @@ def bench_clip(bpy, mod, label: str, bvh: Path, scale: float, seconds: float, fp
     start = lo + 1
     end = min(hi, start + int(round(seconds * fps)))
     runner = importlib.import_module(mod + ".addon.runner")
-    settings = runner.settings_from_props(obj.stunt_double)
-    job = runner.SimulationJob(scene, obj, start, end, settings)
-    sim = job.sim
-    summary = job.finish(obj)
-    t = job.timings
-    raw = raw_step_time(sim.model, sim.qpos, sim.qvel, sim.h.substeps)
+    ratios = {}
+    for mode in ("MANUAL", "ADAPTIVE"):
+        obj.stunt_double.gain_mode = mode
+        settings = runner.settings_from_props(obj.stunt_double)
+        job = runner.SimulationJob(scene, obj, start, end, settings)
+        sim = job.sim
+        raw_sim = runner.SimulationJob(scene, obj, start, end, settings).sim  # a fresh copy to time raw steps on
+        summary = job.finish(obj)
+        t = job.timings
+        raw = raw_step_time(raw_sim)
+        ratios[mode] = t["simulate"] / raw
     duration = (end - start) / fps
     print(f"{label}: {end - start} frames at {fps:g} fps = {duration:.2f} s, {sim.ref.steps} control steps x "
           f"{sim.h.substeps} substeps, {len(sim.h.skeleton)} bodies")
-    print(f"  simulate / raw mj_step          {t['simulate'] / raw:6.2f}   (target <= 1.5)")
+    print(f"  simulate / raw mj_step          {ratios['ADAPTIVE']:6.2f}   (target <= 1.5; MANUAL gains "
+          f"{ratios['MANUAL']:.2f}, so MRAC adds {ratios['ADAPTIVE'] - ratios['MANUAL']:+.2f}, target <= 0.2)")
     print(f"  (sample + bake) / simulate      {(t['sample'] + t['bake']) / t['simulate']:6.2f}   (target <= 0.25)")
     print(f"  real-time factor                {duration / t['simulate']:6.1f} x")
     print(f"  build / simulate                {t['build'] / t['simulate']:6.2f}")
@@ -70,6 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--dist", type=Path, default=REPO / "dist")
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data")
+    ap.add_argument("--quick", action="store_true", help="skip the per-clip gain grid search")
     args = ap.parse_args(argv)
     profile = tempfile.TemporaryDirectory(prefix="stunt_double_bench_")
     blender_env.prepare_user_dirs(Path(profile.name))
@@ -83,7 +90,52 @@ def main(argv: list[str] | None = None) -> int:
     real = args.data / "bvh" / "cmu_cgspeed_motionbuilder" / "01_14.bvh"
     if real.is_file():
         bench_clip(bpy, mod, "CMU 01_14 (first 10 s, 120 fps)", real, 0.056444, 10.0)
+    if (args.data / "bvh").is_dir() and not args.quick:
+        one_knob(bpy, mod, sorted((args.data / "bvh").glob("*/*.bvh")))
     return 0
+
+
+SCALES = {"bandai_namco_dataset1": 0.01, "cmu_cgspeed_motionbuilder": 0.056444, "cmu_cgspeed_3dsmax": 0.056444}
+GRID_JOINT_HZ = (4.0, 6.0, 8.0, 10.0, 13.0, 16.0)
+GRID_ROOT_HZ = (3.0, 5.0, 8.0)
+
+
+def one_knob(bpy, mod, clips) -> None:
+    """MRAC with one settling time for every clip against fixed gains grid-searched per clip."""
+    rig = importlib.import_module(mod + ".addon.rig")
+    sim = importlib.import_module(mod + ".sim")
+    pipeline = importlib.import_module(mod + ".sim.pipeline")
+    grid = [(j, r) for j in GRID_JOINT_HZ for r in GRID_ROOT_HZ]
+    table = {}
+    print(f"\nOne knob across clips: MRAC t_s = {sim.SimSettings().settling_time} s (root "
+          f"{sim.SimSettings().root_settling_time} s) on every clip vs a {len(grid)}-point fixed-gain grid "
+          f"(joint {GRID_JOINT_HZ} Hz x root {GRID_ROOT_HZ} Hz); mean bone error, mm")
+    for clip in clips:
+        bpy.ops.wm.read_homefile(use_empty=True)
+        bpy.ops.import_anim.bvh(filepath=str(clip), global_scale=SCALES.get(clip.parent.name, 1.0),
+                                update_scene_fps=True, update_scene_duration=True)
+        obj = bpy.context.object
+        lo, hi = (int(v) for v in obj.animation_data.action.frame_range)
+        start, end = lo + 1, hi - 1
+        samples = rig.sample_rig(bpy.context.scene, obj, start, end)
+        args = (samples.skeleton, samples.frames, samples.fps, samples.world_rot, samples.world_heads, start, end)
+
+        def mean_error(settings) -> float:
+            try:
+                return pipeline.simulate(*args, settings).report.mean_error * 1000
+            except sim.StuntDoubleError:
+                return float("inf")
+        fixed = {g: mean_error(sim.SimSettings(gain_mode="MANUAL", joint_stiffness=g[0], root_stiffness=g[1]))
+                 for g in grid}
+        adaptive = mean_error(sim.SimSettings())
+        best = min(fixed, key=fixed.get)
+        table[clip.name] = (adaptive, fixed)
+        print(f"  {clip.name:32s} MRAC {adaptive:5.2f}   best fixed {fixed[best]:5.2f} at {best[0]:g}/{best[1]:g} Hz"
+              f"   ratio {adaptive / fixed[best]:.2f} (target <= 1.2)")
+    overall = min(grid, key=lambda g: sum(v[1][g] for v in table.values()))
+    print(f"  single best fixed setting for all clips: {overall[0]:g}/{overall[1]:g} Hz, mean "
+          f"{np.mean([v[1][overall] for v in table.values()]):.2f} mm; MRAC mean "
+          f"{np.mean([v[0] for v in table.values()]):.2f} mm")
 
 
 if __name__ == "__main__":
