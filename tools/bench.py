@@ -53,13 +53,19 @@ def bench_clip(bpy, mod, label: str, bvh: Path, scale: float, seconds: float, fp
     for mode in ("MANUAL", "ADAPTIVE"):
         obj.stunt_double.gain_mode = mode
         settings = runner.settings_from_props(obj.stunt_double)
-        job = runner.SimulationJob(scene, obj, start, end, settings)
-        sim = job.sim
-        raw_sim = runner.SimulationJob(scene, obj, start, end, settings).sim  # a fresh copy to time raw steps on
-        summary = job.finish(obj)
-        t = job.timings
-        raw = raw_step_time(raw_sim)
-        ratios[mode] = t["simulate"] / raw
+        # Best of three for each side: a short run on a shared machine is noisy.
+        sims, raws = [], []
+        for _ in range(REPEATS):
+            job = runner.SimulationJob(scene, obj, start, end, settings)
+            while job.step(1000):
+                pass
+            sims.append(job.sim.wall_time)
+            raws.append(raw_step_time(runner.SimulationJob(scene, obj, start, end, settings).sim))
+        ratios[mode] = min(sims) / min(raws)
+    sim = job.sim
+    summary = job.finish(obj)
+    t = dict(job.timings, simulate=min(sims))
+    raw = min(raws)
     duration = (end - start) / fps
     print(f"{label}: {end - start} frames at {fps:g} fps = {duration:.2f} s, {sim.ref.steps} control steps x "
           f"{sim.h.substeps} substeps, {len(sim.h.skeleton)} bodies")
@@ -95,6 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+REPEATS = 3
 SCALES = {"bandai_namco_dataset1": 0.01, "cmu_cgspeed_motionbuilder": 0.056444, "cmu_cgspeed_3dsmax": 0.056444}
 GRID_JOINT_HZ = (4.0, 6.0, 8.0, 10.0, 13.0, 16.0)
 GRID_ROOT_HZ = (3.0, 5.0, 8.0)
