@@ -163,7 +163,7 @@ def new_baked_action(
     action = bpy.data.actions.new(name)  # Blender suffixes clashing names
     action.use_fake_user = False
     if "id_root" in action.bl_rna.properties:  # hasattr would read the unset enum and warn
-        action.id_root = obj.id_type
+        action.id_root = getattr(obj, "id_type", "OBJECT")  # ID.id_type is Blender 3.5+
 
     fcurves, groups = _fcurve_container(action, obj)
     interp = np.full(n, _linear_enum_value(), dtype=np.int32)
