@@ -63,3 +63,8 @@ FOOT_WIDTH = 0.095     # metres at 1.75 m
 BALL_HEIGHT = 0.035    # ball-of-foot joint above the sole
 HEAD_TOP = 0.18       # head joint (skull base) to crown
 HEEL_BACK = 0.06       # heel extends this far behind the ankle
+
+# The root virtual actuator's ceiling: enough to carry the figure and its capture's accelerations,
+# little enough that a wall or a car wins (in multiples of body weight; torque for 70 kg).
+ROOT_FORCE_G = 4.0
+ROOT_TORQUE = 600.0

@@ -14,6 +14,7 @@ import mujoco
 import numpy as np
 
 from . import anthropometry as anth
+from .anthropometry import ROOT_FORCE_G, ROOT_TORQUE
 from . import quat
 from .body_parts import GROUPS, BonePart, recognise
 from .errors import InvalidSetting, InvalidSkeleton
@@ -21,11 +22,7 @@ from .skeleton import Skeleton
 
 ROOT_TARGET = "stunt_double_root_target"
 FLOOR = "floor"
-
-# Collision bits: bodies touch the world (bit 0 of conaffinity) but not each other.
-BODY_CONTYPE, BODY_CONAFFINITY = 1, 0
 CONTACT_SOLREF = [0.01, 1.0]  # stiffer than MuJoCo's 0.02 s so landings sink millimetres, not centimetres
-WORLD_CONTYPE, WORLD_CONAFFINITY = 0, 1
 
 
 @dataclass
@@ -71,30 +68,40 @@ def figure_height(skeleton: Skeleton, world_heads: np.ndarray) -> float:
     return float(np.max(np.ptp(world_heads, axis=1)))
 
 
-def build_humanoid(skeleton: Skeleton, world_rot: np.ndarray, world_heads: np.ndarray,
-                   joint_quats: np.ndarray, root_qpos: np.ndarray, *, body_mass: float = 70.0,
-                   control_dt: float = 0.01, substeps: int = 4, friction: float = 1.0,
-                   part_overrides: dict[str, str] | None = None) -> Humanoid:
-    """Build the model.
+@dataclass
+class CharacterModelInput:
+    """One figure to put in a scene: its skeleton, its capture and its body settings."""
 
-    ``world_rot`` (F, n, 3, 3) and ``world_heads`` (F, n, 3) are the captured
-    bone frames; ``joint_quats`` (K, n-1, 4) and ``root_qpos`` (K, 7) the
-    reference at control rate. The capture decides the foot soles, the joint
-    ranges (never tighter than what the performer did) and the floor height.
-    """
-    n = len(skeleton)
-    if n < 2:
-        raise InvalidSkeleton("a humanoid needs at least two simulated bones below its root")
-    height = figure_height(skeleton, world_heads) + anth.HEAD_TOP
-    scale = height / anth.REFERENCE_HEIGHT
-    parts = recognise(skeleton.names, skeleton.parents, world_heads[0])
-    groups = [p.group for p in parts]
-    for bone, group in (part_overrides or {}).items():
-        if group not in GROUPS:
-            raise InvalidSetting.choice(f"body part of bone '{bone}'", group, GROUPS)
-        if bone in skeleton.index:  # bones that are not simulated have nothing to assign
-            groups[skeleton.index[bone]] = group
+    skeleton: Skeleton
+    world_rot: np.ndarray      # (F, n, 3, 3) captured bone frames
+    world_heads: np.ndarray    # (F, n, 3)
+    joint_quats: np.ndarray    # (K, n-1, 4) reference, rest-relative, control rate
+    root_qpos: np.ndarray      # (K, 7)
+    body_mass: float = 70.0
+    friction: float = 1.0
+    part_overrides: dict | None = None
 
+
+# Collision bits: bit 0 static world (floor, walls, kinematic movers), bit 1 dynamic props,
+# bits 2.. one per character. A character touches everything but itself.
+WORLD_BIT, PROP_BIT, FIRST_CHARACTER_BIT = 1, 2, 2
+MAX_CHARACTERS = 29
+
+
+def character_bits(index: int, count: int) -> tuple[int, int]:
+    all_chars = sum(1 << (FIRST_CHARACTER_BIT + i) for i in range(count))
+    own = 1 << (FIRST_CHARACTER_BIT + index)
+    return own, WORLD_BIT | PROP_BIT | (all_chars & ~own)
+
+
+def world_bits(count: int, dynamic: bool) -> tuple[int, int]:
+    all_chars = sum(1 << (FIRST_CHARACTER_BIT + i) for i in range(count))
+    if dynamic:
+        return PROP_BIT, WORLD_BIT | PROP_BIT | all_chars
+    return WORLD_BIT, PROP_BIT | all_chars
+
+
+def new_spec(control_dt: float, substeps: int) -> mujoco.MjSpec:
     spec = mujoco.MjSpec()
     spec.modelname = "stunt_double"
     spec.compiler.degree = False
@@ -103,6 +110,87 @@ def build_humanoid(skeleton: Skeleton, world_rot: np.ndarray, world_heads: np.nd
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.visual.global_.offwidth = 1280
     spec.visual.global_.offheight = 720
+    spec.worldbody.add_light(pos=[0, 0, 6], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
+    return spec
+
+
+def build_humanoid(skeleton: Skeleton, world_rot: np.ndarray, world_heads: np.ndarray,
+                   joint_quats: np.ndarray, root_qpos: np.ndarray, *, body_mass: float = 70.0,
+                   control_dt: float = 0.01, substeps: int = 4, friction: float = 1.0,
+                   part_overrides: dict[str, str] | None = None) -> Humanoid:
+    """One figure on its capture's floor (see ``build_scene`` for several, with props)."""
+    inp = CharacterModelInput(skeleton, world_rot, world_heads, joint_quats, root_qpos, body_mass, friction,
+                              part_overrides)
+    return build_scene([inp], control_dt=control_dt, substeps=substeps)[0][0]
+
+
+def build_scene(characters: list[CharacterModelInput], colliders=(), *, control_dt: float = 0.01,
+                substeps: int = 4, ground: str = "CAPTURE") -> tuple[list[Humanoid], object]:
+    """Figures, props and ground in one model; returns (humanoids, world).
+
+    ``ground``: "CAPTURE" puts the plane at the first figure's capture floor
+    (the lowest point of its foot geometry over the clip), "ZERO" at z = 0,
+    "NONE" leaves only the colliders.
+    """
+    from . import world as world_mod
+    if not characters:
+        raise InvalidSetting("a simulation needs at least one character")
+    if len(characters) > MAX_CHARACTERS:
+        raise InvalidSetting(f"at most {MAX_CHARACTERS} characters fit in one simulation, got {len(characters)}")
+    if ground not in world_mod.GROUNDS:
+        raise InvalidSetting.choice("ground", ground, world_mod.GROUNDS)
+    spec = new_spec(control_dt, substeps)
+    count = len(characters)
+    prefixes = [""] if count == 1 else [f"c{i}_" for i in range(count)]
+    pending = [_add_character(spec, inp, prefixes[i], character_bits(i, count)) for i, inp in enumerate(characters)]
+    world = world_mod.add_colliders(spec, list(colliders), count)
+    floor = None
+    if ground != "NONE":
+        ct, ca = world_bits(count, dynamic=False)
+        floor = spec.worldbody.add_geom(name=FLOOR, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05],
+                                        contype=ct, conaffinity=ca,
+                                        friction=[characters[0].friction, 0.005, 0.0001],
+                                        rgba=[0.5, 0.55, 0.6, 1], solref=CONTACT_SOLREF)
+    model = spec.compile()
+    floor_z = 0.0
+    if ground == "CAPTURE":
+        floor_z = _floor_height(model, pending[0])
+        head = characters[0].skeleton.heads[0]
+        floor.pos = [float(head[0]), float(head[1]), floor_z]
+        model = spec.compile()
+    humanoids = [_resolve(model, spec, p, floor_z, substeps, control_dt) for p in pending]
+    world.resolve(model)
+    return humanoids, world
+
+
+@dataclass
+class _Pending:
+    inp: CharacterModelInput
+    prefix: str
+    parts: list
+    groups: list
+    center: np.ndarray
+    joint_quats: np.ndarray
+    torque_limits: np.ndarray
+    foot_geoms: list
+    height: float
+
+
+def _add_character(spec: mujoco.MjSpec, inp: CharacterModelInput, prefix: str, bits: tuple[int, int]) -> _Pending:
+    skeleton, world_rot, world_heads = inp.skeleton, inp.world_rot, inp.world_heads
+    joint_quats, root_qpos, body_mass, friction = inp.joint_quats, inp.root_qpos, inp.body_mass, inp.friction
+    n = len(skeleton)
+    if n < 2:
+        raise InvalidSkeleton("a humanoid needs at least two simulated bones below its root")
+    height = figure_height(skeleton, world_heads) + anth.HEAD_TOP
+    scale = height / anth.REFERENCE_HEIGHT
+    parts = recognise(skeleton.names, skeleton.parents, world_heads[0])
+    groups = [p.group for p in parts]
+    for bone, group in (inp.part_overrides or {}).items():
+        if group not in GROUPS:
+            raise InvalidSetting.choice(f"body part of bone '{bone}'", group, GROUPS)
+        if bone in skeleton.index:  # bones that are not simulated have nothing to assign
+            groups[skeleton.index[bone]] = group
 
     rest = skeleton.rest_rotations
     geoms_per_bone = [_bone_geoms(i, skeleton, parts, scale, world_rot, world_heads) for i in range(n)]
@@ -114,6 +202,7 @@ def build_humanoid(skeleton: Skeleton, world_rot: np.ndarray, world_heads: np.nd
     observed = np.degrees(quat.angle_between(np.broadcast_to([1.0, 0, 0, 0], joint_quats.shape), joint_quats))
     observed_max = observed.max(axis=0) if len(observed) else np.zeros(n - 1)
     mass_scale = body_mass / anth.REFERENCE_MASS
+    contype, conaffinity = bits
 
     bodies: list = []
     torque_limits = np.zeros(n - 1)
@@ -128,75 +217,73 @@ def build_humanoid(skeleton: Skeleton, world_rot: np.ndarray, world_heads: np.nd
             pos = rest[p].T @ (skeleton.heads[i] - skeleton.heads[p])
             rot = rest[p].T @ rest[i] @ quat.to_matrix(center[i - 1])
             parent_body = bodies[p]
-        body = parent_body.add_body(name=_body_name(skeleton.names[i]), pos=pos, quat=quat.from_matrix(rot))
+        body = parent_body.add_body(name=_body_name(prefix + skeleton.names[i]), pos=pos, quat=quat.from_matrix(rot))
         bodies.append(body)
         part = parts[i]
         seg = anth.SEGMENTS[part.segment]
         if p < 0:
-            body.add_freejoint(name="root")
-            body.add_site(name="root_site")
+            body.add_freejoint(name=prefix + "root")
+            body.add_site(name=prefix + "root_site")
         else:
             limit = min(175.0, max(seg.range_deg, observed_max[i - 1] + 10.0))
-            body.add_joint(name=_body_name(skeleton.names[i]), type=mujoco.mjtJoint.mjJNT_BALL,
+            body.add_joint(name=_body_name(prefix + skeleton.names[i]), type=mujoco.mjtJoint.mjJNT_BALL,
                            limited=mujoco.mjtLimited.mjLIMITED_TRUE, range=[0.0, np.radians(limit)],
                            armature=0.002 * mass_scale)
             torque_limits[i - 1] = seg.torque_limit * mass_scale
         shapes = geoms_per_bone[i]
-        volumes = np.array([s.volume for s in shapes])
+        volumes = np.array([sh.volume for sh in shapes])
         for k, shape in enumerate(shapes):
-            name = f"{_body_name(skeleton.names[i])}_geom{k}"
+            name = f"{_body_name(prefix + skeleton.names[i])}_geom{k}"
             g = body.add_geom(name=name, type=shape.kind, size=shape.size, pos=shape.pos, quat=shape.quat,
                               mass=masses[i] * volumes[k] / volumes.sum(),
-                              contype=BODY_CONTYPE, conaffinity=BODY_CONAFFINITY, friction=[friction, 0.005, 0.0001],
+                              contype=contype, conaffinity=conaffinity, friction=[friction, 0.005, 0.0001],
                               solref=CONTACT_SOLREF)
             if shape.kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
                 g.fromto = shape.fromto
             if part.segment in ("foot", "toe"):
                 foot_geom_names.append(name)
-            g.rgba = _part_colour(part)
+            g.rgba = _part_colour(groups[i])
 
-    target = spec.worldbody.add_body(name=ROOT_TARGET, mocap=True, pos=root_qpos[0, :3], quat=root_qpos[0, 3:])
-    target.add_site(name="root_target_site", size=[0.02, 0, 0], rgba=[1, 0.5, 0, 0.5])
+    target = spec.worldbody.add_body(name=prefix + ROOT_TARGET, mocap=True, pos=root_qpos[0, :3], quat=root_qpos[0, 3:])
+    target.add_site(name=prefix + "root_target_site", size=[0.02, 0, 0], rgba=[1, 0.5, 0, 0.5])
     for axis, label in enumerate(("x", "y", "z", "rx", "ry", "rz")):
         gear = [0.0] * 6
         gear[axis] = 1.0
-        act = spec.add_actuator(name=f"root_{label}", trntype=mujoco.mjtTrn.mjTRN_SITE,
-                                target="root_site", refsite="root_target_site", gear=gear)
+        act = spec.add_actuator(name=f"{prefix}root_{label}", trntype=mujoco.mjtTrn.mjTRN_SITE,
+                                target=prefix + "root_site", refsite=prefix + "root_target_site", gear=gear)
         act.set_to_position(kp=1.0, kv=0.0)
-        limit = (4.0 * 9.81 * body_mass) if axis < 3 else (600.0 * mass_scale)
+        limit = (ROOT_FORCE_G * 9.81 * body_mass) if axis < 3 else (ROOT_TORQUE * mass_scale)
         act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
         act.forcerange = [-limit, limit]
+    return _Pending(inp, prefix, parts, groups, center, joint_quats, torque_limits, foot_geom_names, height)
 
-    floor = spec.worldbody.add_geom(name=FLOOR, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05],
-                                    contype=WORLD_CONTYPE, conaffinity=WORLD_CONAFFINITY,
-                                    friction=[friction, 0.005, 0.0001], rgba=[0.5, 0.55, 0.6, 1],
-                                    solref=CONTACT_SOLREF)
-    spec.worldbody.add_light(pos=[0, 0, 6], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
-    model = spec.compile()
 
-    floor_z = _floor_height(model, root_qpos, joint_quats, [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, g)
-                                                           for g in foot_geom_names])
-    floor.pos = [float(skeleton.heads[0][0]), float(skeleton.heads[0][1]), floor_z]
-    model = spec.compile()
-
-    body_ids = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, _body_name(nm)) for nm in skeleton.names])
-    joint_ids = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, _body_name(nm))
-                          for nm in skeleton.names[1:]], dtype=int)
+def _resolve(model: mujoco.MjModel, spec: mujoco.MjSpec, p: _Pending, floor_z: float, substeps: int,
+             control_dt: float) -> Humanoid:
+    def oid(kind, name):
+        i = mujoco.mj_name2id(model, kind, name)
+        if i < 0:
+            raise AssertionError(f"{name} missing from the compiled model")
+        return i
+    names = p.inp.skeleton.names
+    body_ids = np.array([oid(mujoco.mjtObj.mjOBJ_BODY, _body_name(p.prefix + nm)) for nm in names])
+    joint_ids = np.array([oid(mujoco.mjtObj.mjOBJ_JOINT, _body_name(p.prefix + nm)) for nm in names[1:]], dtype=int)
     qadr = model.jnt_qposadr[joint_ids]
     dadr = model.jnt_dofadr[joint_ids]
-    root_joint = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "root")
+    root_joint = oid(mujoco.mjtObj.mjOBJ_JOINT, p.prefix + "root")
     r_q, r_d = model.jnt_qposadr[root_joint], model.jnt_dofadr[root_joint]
+    floor = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, FLOOR)
     return Humanoid(
-        spec=spec, model=model, skeleton=skeleton, parts=parts, groups=groups, body_ids=body_ids, joint_zero=center, joint_ids=joint_ids,
+        spec=spec, model=model, skeleton=p.inp.skeleton, parts=p.parts, groups=p.groups, body_ids=body_ids,
+        joint_zero=p.center, joint_ids=joint_ids,
         joint_qpos=qadr[:, None] + np.arange(4), joint_dofs=dadr[:, None] + np.arange(3),
         root_qpos=r_q + np.arange(7), root_dofs=r_d + np.arange(6),
-        root_actuators=np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, f"root_{a}")
+        root_actuators=np.array([oid(mujoco.mjtObj.mjOBJ_ACTUATOR, f"{p.prefix}root_{a}")
                                  for a in ("x", "y", "z", "rx", "ry", "rz")]),
-        mocap_id=int(model.body_mocapid[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, ROOT_TARGET)]),
-        masses=np.array([model.body_mass[b] for b in body_ids]), torque_limits=torque_limits,
-        foot_geoms=np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in foot_geom_names], dtype=int),
-        floor_geom=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, FLOOR), floor_height=floor_z,
-        figure_height=height, substeps=substeps, control_dt=control_dt,
+        mocap_id=int(model.body_mocapid[oid(mujoco.mjtObj.mjOBJ_BODY, p.prefix + ROOT_TARGET)]),
+        masses=np.array([model.body_mass[b] for b in body_ids]), torque_limits=p.torque_limits,
+        foot_geoms=np.array([oid(mujoco.mjtObj.mjOBJ_GEOM, g) for g in p.foot_geoms], dtype=int),
+        floor_geom=floor, floor_height=floor_z, figure_height=p.height, substeps=substeps, control_dt=control_dt,
     )
 
 
@@ -370,15 +457,22 @@ def _distribute_mass(parts: list[BonePart], geoms: list[list[_Shape]], body_mass
     return mass / mass.sum() * body_mass
 
 
-def _floor_height(model: mujoco.MjModel, root_qpos: np.ndarray, joint_quats: np.ndarray, foot_geoms: list[int]) -> float:
-    """Lowest point of the foot geometry over the captured motion."""
+def _floor_height(model: mujoco.MjModel, p: _Pending) -> float:
+    """Lowest point of a figure's foot geometry over its captured motion."""
     data = mujoco.MjData(model)
-    geoms = foot_geoms or list(range(model.ngeom - 1))
+    names = p.inp.skeleton.names
+    root = model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, p.prefix + "root")]
+    qadr = [model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, _body_name(p.prefix + nm))]
+            for nm in names[1:]]
+    geoms = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in p.foot_geoms]
+    if not geoms:
+        bodies = {mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, _body_name(p.prefix + nm)) for nm in names}
+        geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] in bodies]
+    root_qpos, joint_quats = p.inp.root_qpos, p.joint_quats
     lowest = np.inf
     step = max(1, len(root_qpos) // 400)
-    qadr = [model.jnt_qposadr[j] for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_BALL]
     for k in range(0, len(root_qpos), step):
-        data.qpos[:7] = root_qpos[k]
+        data.qpos[root:root + 7] = root_qpos[k]
         for j, a in enumerate(qadr):
             data.qpos[a:a + 4] = joint_quats[k, j]
         mujoco.mj_kinematics(model, data)
@@ -403,7 +497,6 @@ def geom_bottoms(model: mujoco.MjModel, data: mujoco.MjData, geoms: np.ndarray) 
     return np.array([_geom_bottom(model, data, int(g)) for g in geoms])
 
 
-def _part_colour(part: BonePart) -> list[float]:
-    group = part.group
+def _part_colour(group: str) -> list[float]:
     return {"spine": [0.8, 0.6, 0.4, 1], "head": [0.9, 0.75, 0.6, 1], "arm_l": [0.3, 0.5, 0.9, 1],
             "arm_r": [0.9, 0.35, 0.3, 1], "leg_l": [0.3, 0.6, 0.95, 1], "leg_r": [0.95, 0.45, 0.35, 1]}[group]

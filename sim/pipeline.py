@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import mujoco
 import numpy as np
 
 from .anthropometry import HEAD_TOP
@@ -11,7 +12,8 @@ from .metrics import TrackingReport, tracking_report
 from .reference import Reference
 from .schedule import Impulse, StrengthSchedule
 from .settings import SimSettings
-from .simulation import ProgressCallback, SimResult, Simulation
+from .errors import InvalidSetting
+from .simulation import ProgressCallback, SceneSimulation, SimResult, Simulation
 from .skeleton import Skeleton, check_height
 
 
@@ -52,3 +54,45 @@ def simulate(skeleton: Skeleton, frames: np.ndarray, fps: float, world_rot: np.n
     sim = prepare(skeleton, frames, fps, world_rot, world_heads, frame_start, frame_end, settings, schedule, impulses)
     sim.run(progress)
     return finish(sim)
+
+
+@dataclass
+class CharacterInput:
+    """One figure of a scene: what ``prepare`` takes for a single one."""
+
+    skeleton: Skeleton
+    frames: np.ndarray
+    fps: float
+    world_rot: np.ndarray
+    world_heads: np.ndarray
+    settings: SimSettings
+    schedule: StrengthSchedule | None = None
+    impulses: tuple = ()
+
+
+def prepare_scene(characters: list[CharacterInput], frame_start: float, frame_end: float, colliders=(),
+                  ground: str = "CAPTURE") -> SceneSimulation:
+    """Every figure and collider in one world; physics settings come from the first figure."""
+    from .humanoid import CharacterModelInput, build_scene
+    from .world import Movers
+    if not characters:
+        raise InvalidSetting("nothing to simulate: enable Stunt Double on at least one armature")
+    first = characters[0].settings
+    refs, inputs = [], []
+    for ch in characters:
+        ch.skeleton.check_lengths()
+        ref = Reference.from_samples(ch.skeleton, ch.frames, ch.fps, ch.world_rot, ch.world_heads,
+                                     frame_start, frame_end, dt=first.control_dt)
+        check_height(figure_height(ch.skeleton, ref.world_heads) + HEAD_TOP)
+        refs.append(ref)
+        inputs.append(CharacterModelInput(ch.skeleton, ref.world_rot, ref.world_heads, ref.joint_quats,
+                                          np.concatenate([ref.root_pos, ref.root_quat], axis=1),
+                                          ch.settings.body_mass, ch.settings.friction,
+                                          dict(ch.settings.part_overrides)))
+    humanoids, world = build_scene(inputs, colliders, control_dt=first.control_dt, substeps=first.substeps,
+                                   ground=ground)
+    data = mujoco.MjData(humanoids[0].model)
+    sims = [Simulation(h, ref.with_joint_zero(h.joint_zero), ch.settings, ch.schedule, tuple(ch.impulses), data=data)
+            for h, ref, ch in zip(humanoids, refs, characters)]
+    movers = Movers(world, humanoids[0].model, frame_start, characters[0].fps, first.control_dt, refs[0].steps)
+    return SceneSimulation(sims, world, movers)

@@ -27,6 +27,7 @@ class SimSettings:
     root_strength: float = 1.0
     recover_frames: float = 10.0      # frames before the end where the figure returns to the capture
     part_overrides: tuple = ()        # ((bone, group), ...): the user's body-part assignments
+    impact_scale: float = 1.0         # multiplies the impulses this figure receives
     use_root_actuator: bool = True
     joint_strength: float = 1.0       # 0 = limp ragdoll; also scales the root actuator
     feedforward: bool = True          # inverse dynamics of the capture on the joints
@@ -41,7 +42,7 @@ class SimSettings:
         "root_stiffness": (0.0, 40.0), "root_damping": (0.0, 10.0), "joint_strength": (0.0, 10.0),
         "friction": (0.0, 5.0), "control_rate": (10.0, 1000.0), "substeps": (1, 50),
         "blend_in": (0.0, 10000.0), "blend_out": (0.0, 10000.0), "settling_time": (0.02, 5.0),
-        "root_settling_time": (0.02, 5.0), "root_strength": (0.0, 10.0), "recover_frames": (0.0, 10000.0),
+        "root_settling_time": (0.02, 5.0), "root_strength": (0.0, 10.0), "recover_frames": (0.0, 10000.0), "impact_scale": (0.0, 100.0),
     }
     GAIN_MODES = ("ADAPTIVE", "MANUAL")
 

@@ -35,6 +35,7 @@ import mujoco
 import numpy as np
 
 from . import mrac, quat
+from .anthropometry import ROOT_FORCE_G, ROOT_TORQUE
 from .body_parts import GROUPS
 from .errors import InvalidSetting, SimulationCancelled, SimulationDiverged
 from .humanoid import Humanoid
@@ -46,6 +47,10 @@ ADAPT_EVERY = 4  # control steps per adaptation update: the estimates move far s
 # A servo cannot settle in fewer than this many control periods: a 100 Hz loop holds t_s >= 0.06 s.
 MIN_SETTLING_PERIODS = 6
 OMEGA_DT_MAX = mrac.SETTLE_2PCT / MIN_SETTLING_PERIODS  # the same bound as w * control dt
+YIELD_FORCE_G = 0.5   # contact force (body weights) with an obstacle that makes the root let go
+YIELD_FLOOR = 0.05    # root strength right after such a hit
+YIELD_LIMB_FORCE_G = 0.05  # contact force on a limb (body weights) that makes its joints give
+YIELD_LIMB = 0.2      # their strength right after it
 MAX_SPEED = 200.0   # rad/s or m/s in any dof: nothing human moves this fast
 ProgressCallback = Callable[[float], bool]  # fraction done -> keep going?
 
@@ -102,7 +107,7 @@ class Gains:
         self.omega_all = np.concatenate([self.omega, self.root_omega])
         self.torque_limit = humanoid.torque_limits
         self.torque_limit2 = self.torque_limit ** 2
-        self.root_limits = np.array([4.0 * 9.81 * humanoid.total_mass, 600.0 * humanoid.total_mass / 70.0])
+        self.root_limits = np.array([ROOT_FORCE_G * 9.81 * humanoid.total_mass, ROOT_TORQUE * humanoid.total_mass / 70.0])
         self.feedforward = bool(settings.feedforward)
         self.use_root = bool(settings.use_root_actuator)
         # Limp is limp, but a hint of viscosity keeps a ragdoll from rattling.
@@ -113,12 +118,13 @@ class Simulation:
     """Steps the humanoid through the reference; ``run`` or ``advance`` + ``result``."""
 
     def __init__(self, humanoid: Humanoid, reference: Reference, settings: SimSettings,
-                 schedule: StrengthSchedule | None = None, impulses: tuple[Impulse, ...] = ()) -> None:
+                 schedule: StrengthSchedule | None = None, impulses: tuple[Impulse, ...] = (),
+                 data: mujoco.MjData | None = None) -> None:
         self.h = humanoid
         self.ref = reference
         self.settings = settings
         self.model = humanoid.model
-        self.data = mujoco.MjData(self.model)
+        self.data = data if data is not None else mujoco.MjData(self.model)
         self.gains = Gains(humanoid, settings)
         K = reference.steps
         self.schedule = schedule or StrengthSchedule.constant(
@@ -165,12 +171,24 @@ class Simulation:
         self._strength_changed[1:] = np.any(self._s_joint[1:] != self._s_joint[:-1], axis=1)
         self._gains_dirty = True
         self._hit_bodies: list[int] = []
+        own_bodies = set(int(b) for b in humanoid.body_ids)
+        self._own_geom = np.array([int(b) in own_bodies for b in self.model.geom_bodyid], dtype=bool)
+        self._floor_geom = np.zeros(self.model.ngeom, dtype=bool)
+        if humanoid.floor_geom >= 0:
+            self._floor_geom[humanoid.floor_geom] = True
+        self._force6 = np.zeros(6)
+        self._yield = 1.0
+        self._yield_force = YIELD_FORCE_G * 9.81 * humanoid.total_mass
+        self._yield_decay = float(np.exp(-self.gains.root_omega[0] * reference.dt / 2.0))
+        self._joint_yield = np.ones(nj)
+        self._was_yielding = False
+        self._joint_yield_decay = np.exp(-self.gains.omega * reference.dt / 2.0)
+        self._limb_yield_force = YIELD_LIMB_FORCE_G * 9.81 * humanoid.total_mass
         self._q_target, self._q_conj = np.zeros(4), np.zeros(4)
         self._v_local, self._ctrl, self._root_err = np.zeros(3), np.zeros(6), np.zeros((2, 3))
         self._root_derr = np.zeros((2, 3))
         self._root_key = None
-        if not np.array_equal(humanoid.root_dofs, np.arange(6)):
-            raise AssertionError("the free root joint must own the first six dofs")
+        self._rd = int(humanoid.root_dofs[0])  # this figure's free joint: six consecutive dofs
         self._bind_views()
         self._set_state(0)
         self._time0 = self.data.time
@@ -186,7 +204,8 @@ class Simulation:
             if not 0 <= k < self.ref.steps:
                 raise InvalidSetting(f"impulse at frame {imp.frame:g} lies outside the simulated range")
             body = int(self.h.body_ids[self.h.skeleton.index[imp.bone]])
-            table.setdefault(k, []).append((body, np.asarray(imp.impulse, dtype=float) / self.ref.dt))
+            force = self.settings.impact_scale * np.asarray(imp.impulse, dtype=float) / self.ref.dt
+            table.setdefault(k, []).append((body, force))
         return table
 
     def _set_state(self, k: int) -> None:
@@ -269,8 +288,8 @@ class Simulation:
             self._recover_from = (self.eps.copy(), self.deps.copy(), k)
         # Strength: global x part for joints, global x root for the root. The recover window leaves
         # strength to the animator (a ragdoll ending stays one) and stiffens what is there.
-        s_joint = self._s_joint[k]
-        s_root = float(self._s_root[k])
+        s_joint = self._s_joint[k] * self._joint_yield
+        s_root = float(self._s_root[k]) * self._yield
         omega = g.omega_all
         if phase > 0.0:
             # Stiffen as the window closes, but not past what a 100 Hz loop holds.
@@ -317,7 +336,9 @@ class Simulation:
         else:
             target = q_m
         # MuJoCo's coefficients change only with strength, recovery, adaptation or a saturated joint.
-        key = (k if (phase > 0.0 or over.any() or self._gains_dirty) else None)
+        yielding = self._joint_yield.min() < 1.0 - 1e-6
+        key = (k if (phase > 0.0 or over.any() or self._gains_dirty or yielding or self._was_yielding) else None)
+        self._was_yielding = yielding
         if key is not None or self._strength_changed[k]:
             self._set_joint_gains(kp, kv)
             self._gains_dirty = over.any()
@@ -383,7 +404,8 @@ class Simulation:
         d.ctrl[h.root_actuators] = ctrl
         e = self._root_err
         if strength > 0.0:
-            ff = self._mq[:6].copy() if g.feedforward else np.zeros(6)  # root row of the inverse dynamics
+            rd = self._rd
+            ff = self._mq[rd:rd + 6].copy() if g.feedforward else np.zeros(6)  # root row of the inverse dynamics
             if not (self._model_zero and self._recover_from is None):
                 ff += (inertia[:, None] * dder).ravel()
             if g.adaptive and mrac.LOAD_RATE:
@@ -398,18 +420,48 @@ class Simulation:
                 ff[:3] *= g.root_limits[0] / lin
             if rot > g.root_limits[1]:
                 ff[3:] *= g.root_limits[1] / rot
-            d.qfrc_applied[:6] = ff
+            d.qfrc_applied[rd:rd + 6] = ff
         else:
             d.qfrc_applied[h.root_dofs] = 0.0
         de = self._root_derr
         if g.adaptive and k % ADAPT_EVERY == 0:
             qv = d.qvel
-            de[0] = v_lin - qv[0:3]
-            de[1] = w_rot - qv[3:6]
+            de[0] = v_lin - qv[self._rd:self._rd + 3]
+            de[1] = w_rot - qv[self._rd + 3:self._rd + 6]
         return e, de
+
+    def _update_yield(self) -> None:
+        """Let go of the root when the figure is blocked: a wall or a car beats the virtual actuator.
+
+        A hard contact with anything but the floor (or the figure itself) drops
+        the root's strength to YIELD_FLOOR at once; it then returns with the
+        root's settling time, so the figure stumbles instead of being dragged
+        through the obstacle on the capture's strings.
+        """
+        d = self.data
+        hit = 0.0
+        self._joint_yield = 1.0 - (1.0 - self._joint_yield) * self._joint_yield_decay
+        if d.ncon:
+            geoms = d.contact.geom[: d.ncon]
+            mine = self._own_geom[geoms]
+            other = ~mine[:, ::-1] & ~self._floor_geom[geoms][:, ::-1]
+            for i in np.flatnonzero((mine & other).any(axis=1)):
+                mujoco.mj_contactForce(self.model, d, int(i), self._force6)
+                force = abs(self._force6[0])
+                hit = max(hit, force)
+                if force > self._limb_yield_force:
+                    # The limb that struck gives: every joint between it and the root.
+                    g = geoms[i][0] if mine[i][0] else geoms[i][1]
+                    chain = self._carries[self.model.geom_bodyid[g]]
+                    self._joint_yield[chain] = np.minimum(self._joint_yield[chain], YIELD_LIMB)
+        if hit > self._yield_force:
+            self._yield = YIELD_FLOOR
+        else:
+            self._yield = 1.0 - (1.0 - self._yield) * self._yield_decay
 
     def _after_step(self, k: int) -> None:
         """Advance the reference model over the interval just simulated."""
+        self._update_yield()
         if self._recover_from is not None:
             return
         g, sch = self.gains, self.schedule
@@ -448,8 +500,8 @@ class Simulation:
 
             def joint_error(q_m):
                 # One C call differences every ball joint: rotvec of q^-1 q_m, in the joint frame.
+                self._qpos_target[:] = d.qpos
                 target_q[:] = q_m
-                self._qpos_target[:7] = d.qpos[:7]
                 mujoco.mj_differentiatePos(m, self._qvel_err, 1.0, d.qpos, self._qpos_target)
                 return err_v
             self._joint_error = joint_error
@@ -583,3 +635,61 @@ class IntervalTargets:
             root_vel_world=linvel,
             qacc=(qvel[hi] - qvel[lo]) / ref.dt,
         )
+
+
+class SceneSimulation:
+    """Several figures and the scene's props in one MuJoCo world, stepped together."""
+
+    def __init__(self, characters: list[Simulation], world, movers) -> None:
+        if len({c.ref.steps for c in characters}) != 1:
+            raise InvalidSetting("every character of a scene simulates the same frame range")
+        self.characters = characters
+        self.world = world
+        self.movers = movers
+        first = characters[0]
+        self.model, self.data, self.ref = first.model, first.data, first.ref
+        self.k = 0
+        self.wall_time = 0.0
+        self.movers.drive(self.data, 0)
+        mujoco.mj_forward(self.model, self.data)
+        self.movers.record(self.data, 0)
+
+    def advance(self, steps: int) -> bool:
+        m, d, first = self.model, self.data, self.characters[0]
+        start = time.perf_counter()
+        end = min(self.k + steps, self.ref.steps)
+        sub = first.h.substeps
+        while self.k < end:
+            k = self.k
+            for c in self.characters:
+                c._set_targets(k)
+            self.movers.drive(d, k)
+            mujoco.mj_step(m, d, sub)
+            self.k += 1
+            for c in self.characters:
+                c.mj_steps += sub
+                c._after_step(k)
+                c.k = self.k
+            if d.time < first._expected_time(self.k):
+                first._diverged("MuJoCo found non-finite state and reset it")
+            qvel = d.qvel
+            if not (-MAX_SPEED <= qvel.min() and qvel.max() <= MAX_SPEED):
+                first._diverged("runaway velocity")
+            for c in self.characters:
+                c._record(self.k)
+            self.movers.record(d, self.k)
+        elapsed = time.perf_counter() - start
+        self.wall_time += elapsed
+        for c in self.characters:
+            c.wall_time += elapsed
+        return self.k < self.ref.steps
+
+    def run(self, progress: ProgressCallback | None = None, chunk: int = 50) -> list[SimResult]:
+        while self.advance(chunk):
+            if progress is not None and not progress(self.k / self.ref.steps):
+                raise SimulationCancelled("cancelled by the user; the scene was not changed")
+        return [c.result() for c in self.characters]
+
+    def mover_poses(self) -> dict[str, np.ndarray]:
+        """(K+1, 7) world pose per dynamic or kinematic collider, at control steps."""
+        return {n: p[: self.k + 1] for n, p in self.movers.poses.items()}

@@ -1,0 +1,175 @@
+"""Props and obstacles: what the double meets on the way.
+
+Roles: STATIC geometry (walls, ledges) never moves; DYNAMIC props are rigid
+bodies the figure can push over, and their motion is recorded for the bake;
+KINEMATIC movers (a car, a swinging bar) follow their animation and push
+whatever is in the way: a heavy, gravity-compensated free body whose pose and
+velocity are set from the path every control step, so contacts see its
+real speed instead of a teleport.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from . import quat
+from .errors import InvalidSetting
+
+GROUNDS = ("CAPTURE", "ZERO", "NONE")
+ROLES = ("STATIC", "DYNAMIC", "KINEMATIC")
+SHAPES = ("BOX", "SPHERE", "CAPSULE", "HULL")
+KINEMATIC_MASS = 1e5  # kg: nothing a figure does slows it down
+# Obstacles must not feel spongy: a foot swinging at 3.5 m/s sinks about v * timeconst into them.
+# 2.5 ms is below MuJoCo's "2 timesteps" safety floor, so scenes with colliders lift that floor
+# (stable here because the figure's own contacts keep the default softness).
+CONTACT_SOLREF = [0.0025, 1.0]
+CONTACT_SOLIMP = [0.95, 0.99, 0.001, 0.5, 2.0]
+
+
+@dataclass(frozen=True)
+class Collider:
+    """One scene object. ``size``: BOX half extents; SPHERE (radius,); CAPSULE (radius, half length) along local Z.
+
+    ``path`` (F, 7) world poses [x y z qw qx qy qz] at scene ``path_frames``
+    drive a KINEMATIC collider; ``position``/``quaternion`` are the pose at
+    the range's first frame.
+    """
+
+    name: str
+    role: str
+    shape: str
+    size: tuple = (0.5, 0.5, 0.5)
+    position: tuple = (0.0, 0.0, 0.0)
+    quaternion: tuple = (1.0, 0.0, 0.0, 0.0)
+    vertices: np.ndarray | None = None
+    mass: float = 10.0
+    friction: float = 0.8
+    path_frames: np.ndarray | None = None
+    path: np.ndarray | None = None
+
+    def check(self) -> None:
+        if self.role not in ROLES:
+            raise InvalidSetting.choice(f"role of '{self.name}'", self.role, ROLES)
+        if self.shape not in SHAPES:
+            raise InvalidSetting.choice(f"shape of '{self.name}'", self.shape, SHAPES)
+        if self.shape == "HULL":
+            if self.vertices is None or len(self.vertices) < 4:
+                raise InvalidSetting(f"'{self.name}' needs at least 4 vertices for a convex hull")
+        elif not all(np.isfinite(self.size)) or min(self.size[: {"BOX": 3, "SPHERE": 1, "CAPSULE": 2}[self.shape]]) <= 0:
+            raise InvalidSetting(f"'{self.name}' has a degenerate {self.shape.lower()} size {tuple(self.size)}")
+        if self.role == "DYNAMIC" and not self.mass > 0:
+            raise InvalidSetting(f"dynamic '{self.name}' needs a positive mass, got {self.mass}")
+        if self.role == "KINEMATIC" and (self.path is None or self.path_frames is None or len(self.path) < 2):
+            raise InvalidSetting(f"kinematic '{self.name}' needs an animation path of at least two frames")
+
+
+@dataclass
+class World:
+    colliders: list[Collider]
+    body_names: dict = field(default_factory=dict)   # collider name -> MuJoCo body (movers only)
+    body_ids: dict = field(default_factory=dict)
+    qpos_adr: dict = field(default_factory=dict)
+    dof_adr: dict = field(default_factory=dict)
+
+    def resolve(self, model: mujoco.MjModel) -> None:
+        for name, body in self.body_names.items():
+            b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body)
+            j = model.body_jntadr[b]
+            self.body_ids[name] = b
+            self.qpos_adr[name] = int(model.jnt_qposadr[j])
+            self.dof_adr[name] = int(model.jnt_dofadr[j])
+
+    @property
+    def movers(self) -> list[Collider]:
+        return [c for c in self.colliders if c.role != "STATIC"]
+
+
+def add_colliders(spec: mujoco.MjSpec, colliders: list[Collider], characters: int) -> World:
+    from .humanoid import world_bits
+    world = World(colliders)
+    if colliders:
+        spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_REFSAFE
+    seen = set()
+    for c in colliders:
+        c.check()
+        if c.name in seen:
+            raise InvalidSetting(f"two colliders are called '{c.name}'")
+        seen.add(c.name)
+        ct, ca = world_bits(characters, dynamic=c.role == "DYNAMIC")
+        if c.role == "STATIC":
+            parent = spec.worldbody
+            pos, q = c.position, c.quaternion
+        else:
+            body_name = "prop_" + c.name
+            parent = spec.worldbody.add_body(name=body_name, pos=c.position, quat=c.quaternion)
+            parent.add_freejoint(name=body_name)
+            if c.role == "KINEMATIC":
+                parent.gravcomp = 1.0
+            world.body_names[c.name] = body_name
+            pos, q = (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)
+        kind = {"BOX": mujoco.mjtGeom.mjGEOM_BOX, "SPHERE": mujoco.mjtGeom.mjGEOM_SPHERE,
+                "CAPSULE": mujoco.mjtGeom.mjGEOM_CAPSULE, "HULL": mujoco.mjtGeom.mjGEOM_MESH}[c.shape]
+        geom = parent.add_geom(name="geom_" + c.name, type=kind, pos=pos, quat=q, contype=ct, conaffinity=ca,
+                               friction=[c.friction, 0.005, 0.0001], solref=CONTACT_SOLREF,
+                               solimp=CONTACT_SOLIMP, solmix=1000.0,
+                               rgba=[0.7, 0.6, 0.45, 1] if c.role == "DYNAMIC" else [0.55, 0.55, 0.6, 1])
+        if c.shape == "HULL":
+            mesh = spec.add_mesh(name="mesh_" + c.name)
+            mesh.uservert = np.asarray(c.vertices, dtype=float).ravel().tolist()
+            geom.meshname = "mesh_" + c.name
+        else:
+            size = list(c.size) + [0.0] * (3 - len(c.size))
+            geom.size = size
+        if c.role != "STATIC":
+            geom.mass = KINEMATIC_MASS if c.role == "KINEMATIC" else float(c.mass)
+    return world
+
+
+class Movers:
+    """Drives kinematic colliders along their paths and records every mover's pose."""
+
+    def __init__(self, world: World, model: mujoco.MjModel, frame_start: float, fps: float, dt: float,
+                 steps: int) -> None:
+        self.world = world
+        self.dt = dt
+        self.names = [c.name for c in world.movers]
+        self.poses = {n: np.zeros((steps + 1, 7)) for n in self.names}
+        self.paths = {}
+        for c in world.movers:
+            if c.role != "KINEMATIC":
+                continue
+            frames = frame_start + np.arange(steps + 2) * dt * fps
+            pos = np.stack([np.interp(frames, c.path_frames, c.path[:, i]) for i in range(3)], axis=1)
+            qs = _continuous(quat.normalize(np.asarray(c.path[:, 3:], dtype=float)))
+            idx = np.clip(np.searchsorted(c.path_frames, frames, side="right") - 1, 0, len(c.path_frames) - 2)
+            span = c.path_frames[idx + 1] - c.path_frames[idx]
+            a = np.clip((frames - c.path_frames[idx]) / np.where(span > 0, span, 1.0), 0.0, 1.0)
+            rot = quat.slerp(qs[idx], qs[idx + 1], a)
+            lin = np.diff(pos, axis=0) / dt
+            ang = quat.log(quat.mul(quat.conj(rot[:-1]), rot[1:])) / dt
+            self.paths[c.name] = (pos, rot, lin, ang)
+
+    def drive(self, data: mujoco.MjData, k: int) -> None:
+        """Kinematic movers: on their path at step k, moving at the interval's velocity."""
+        for name, (pos, rot, lin, ang) in self.paths.items():
+            q, v = self.world.qpos_adr[name], self.world.dof_adr[name]
+            data.qpos[q:q + 3] = pos[k]
+            data.qpos[q + 3:q + 7] = rot[k]
+            data.qvel[v:v + 3] = lin[k]
+            data.qvel[v + 3:v + 6] = ang[k]
+
+    def record(self, data: mujoco.MjData, k: int) -> None:
+        for name in self.names:
+            b = self.world.body_ids[name]
+            self.poses[name][k, :3] = data.xpos[b]
+            self.poses[name][k, 3:] = data.xquat[b]
+
+
+def _continuous(q: np.ndarray) -> np.ndarray:
+    q = q.copy()
+    for i in range(1, len(q)):
+        if np.dot(q[i], q[i - 1]) < 0:
+            q[i] = -q[i]
+    return q
