@@ -24,9 +24,10 @@ _cli_handle = None
 
 def _modules():
     from . import operators, panels
-    from .addon import properties
+    from .addon import overlay, properties
 
-    return (properties, operators, panels)
+    # overlay: Scene.stunt_double_view and the capture ghost's draw/load handlers (issue 6)
+    return (properties, overlay, operators, panels)
 
 
 def register():

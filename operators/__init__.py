@@ -4,8 +4,10 @@ from __future__ import annotations
 import bpy
 
 from . import bone_parts, clear, export_mjcf, simulate
+from . import preview  # issue 6: Render Preview
 
-CLASSES = (*simulate.CLASSES, *clear.CLASSES, *export_mjcf.CLASSES, *bone_parts.CLASSES)
+CLASSES = (*simulate.CLASSES, *clear.CLASSES, *export_mjcf.CLASSES, *bone_parts.CLASSES,
+           *preview.CLASSES)
 
 
 def register() -> None:

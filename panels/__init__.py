@@ -4,8 +4,9 @@ from __future__ import annotations
 import bpy
 
 from . import sidebar
+from . import view  # issue 6: ghost overlay and preview sub-panel
 
-CLASSES = sidebar.CLASSES
+CLASSES = (*sidebar.CLASSES, *view.CLASSES)
 
 
 def register() -> None:
