@@ -38,7 +38,7 @@ from . import mrac, quat
 from .anthropometry import ROOT_FORCE_G, ROOT_TORQUE
 from .body_parts import GROUPS
 from .errors import InvalidSetting, SimulationCancelled, SimulationDiverged
-from .humanoid import Humanoid
+from .humanoid import Humanoid, geom_bottoms
 from .reference import Reference
 from .schedule import Impulse, StrengthSchedule
 from .settings import SimSettings
@@ -47,8 +47,14 @@ ADAPT_EVERY = 4  # control steps per adaptation update: the estimates move far s
 # A servo cannot settle in fewer than this many control periods: a 100 Hz loop holds t_s >= 0.06 s.
 MIN_SETTLING_PERIODS = 6
 OMEGA_DT_MAX = mrac.SETTLE_2PCT / MIN_SETTLING_PERIODS  # the same bound as w * control dt
-YIELD_FORCE_G = 0.5   # contact force (body weights) with an obstacle that makes the root let go
+IMPULSE_STEPS = 3     # control steps an impulse event is spread over
+YIELD_FORCE_G = 0.2   # contact force (body weights) with an obstacle that makes the root let go
+YIELD_RECOVERY = 0.4  # s: time constant of the root taking hold again
 YIELD_FLOOR = 0.05    # root strength right after such a hit
+SUPPORT_TOLERANCE = 0.03  # m: a capture foot this close to its floor is standing on it
+ANCHOR_SETTLE = 0.3      # s: after a knock the root height follows the ground the figure stands on
+SUPPORT_NORMAL_Z = 0.7   # a contact whose normal points this much up under the figure carries it
+SUPPORT_GAP = 0.15        # m: no ground within this below the double's standing feet means it falls
 YIELD_LIMB_FORCE_G = 0.05  # contact force on a limb (body weights) that makes its joints give
 YIELD_LIMB = 0.2      # their strength right after it
 MAX_SPEED = 200.0   # rad/s or m/s in any dof: nothing human moves this fast
@@ -177,9 +183,18 @@ class Simulation:
         if humanoid.floor_geom >= 0:
             self._floor_geom[humanoid.floor_geom] = True
         self._force6 = np.zeros(6)
+        # Alone on the capture's floor there is nothing to hit or fall off: skip the checks.
+        self._in_scene = bool((~self._own_geom & ~self._floor_geom).any())
         self._yield = 1.0
         self._yield_force = YIELD_FORCE_G * 9.81 * humanoid.total_mass
-        self._yield_decay = float(np.exp(-self.gains.root_omega[0] * reference.dt / 2.0))
+        self._yield_decay = float(np.exp(-reference.dt / YIELD_RECOVERY))
+        self._knocked = False  # a knock displaced the figure: it carries on from where it landed
+        self._anchor = np.zeros(3)
+        self._settle_rate = reference.dt / ANCHOR_SETTLE
+        self._ref_support = self._capture_support()
+        self._down = np.array([0.0, 0.0, -1.0])
+        self._support_gap = None
+        self._ray_geom = np.zeros(1, dtype=np.int32)
         self._joint_yield = np.ones(nj)
         self._was_yielding = False
         self._joint_yield_decay = np.exp(-self.gains.omega * reference.dt / 2.0)
@@ -204,8 +219,12 @@ class Simulation:
             if not 0 <= k < self.ref.steps:
                 raise InvalidSetting(f"impulse at frame {imp.frame:g} lies outside the simulated range")
             body = int(self.h.body_ids[self.h.skeleton.index[imp.bone]])
-            force = self.settings.impact_scale * np.asarray(imp.impulse, dtype=float) / self.ref.dt
-            table.setdefault(k, []).append((body, force))
+            # Spread over a few control steps: a hit takes time to travel through the body, and a
+            # hand given all of it at once would outrun the collision detection.
+            span = min(IMPULSE_STEPS, self.ref.steps - k)
+            force = self.settings.impact_scale * np.asarray(imp.impulse, dtype=float) / (span * self.ref.dt)
+            for j in range(span):
+                table.setdefault(k + j, []).append((body, force))
         return table
 
     def _set_state(self, k: int) -> None:
@@ -275,7 +294,12 @@ class Simulation:
         if self._model_zero:
             return self._zeros, self._zeros, self._zeros
         e, de = mrac.propagate(self.eps, self.deps, omega, 0.5 * self.ref.dt)
-        return e, de, mrac.model_acceleration(e, de, omega)
+        dde = mrac.model_acceleration(e, de, omega)
+        if self._knocked:
+            # The anchored root offset holds still: no pull back along the model's return path.
+            nj = len(self.gains.inertia)
+            e[nj], de[nj], dde[nj] = self._anchor, 0.0, 0.0
+        return e, de, dde
 
     # -- control -----------------------------------------------------------
     def _set_targets(self, k: int) -> None:
@@ -430,6 +454,35 @@ class Simulation:
             de[1] = w_rot - qv[self._rd + 3:self._rd + 6]
         return e, de
 
+    def _capture_support(self) -> np.ndarray:
+        """(K+1, feet): is each foot geom on the capture's floor at each control step?"""
+        h, ref = self.h, self.ref
+        if not len(h.foot_geoms):
+            return np.zeros((ref.steps + 1, 0), dtype=bool)
+        data = mujoco.MjData(self.model)
+        low = np.empty((ref.steps + 1, len(h.foot_geoms)))
+        for k in range(ref.steps + 1):
+            data.qpos[h.root_qpos] = np.concatenate([ref.root_pos[k], ref.root_quat[k]])
+            data.qpos[h.joint_qpos] = ref.joint_quats[k]
+            mujoco.mj_kinematics(self.model, data)
+            low[k] = geom_bottoms(self.model, data, h.foot_geoms)
+        return low <= low.min() + SUPPORT_TOLERANCE
+
+    def _unsupported(self) -> bool:
+        """The capture stands on a foot here, but below the double's feet there is nothing near."""
+        stance = self._ref_support[min(self.k, len(self._ref_support) - 1)]
+        if not stance.any():
+            return False  # the capture itself is in the air (a run, a jump): so may the double be
+        m, d = self.model, self.data
+        gaps = []
+        for g in np.asarray(self.h.foot_geoms)[stance]:
+            start = d.geom_xpos[g].copy()
+            dist = mujoco.mj_ray(m, d, start, self._down, None, 1, int(m.geom_bodyid[g]), self._ray_geom)
+            if dist >= 0:
+                gaps.append(geom_bottoms(m, d, np.array([g]))[0] - (start[2] - dist))
+        self._support_gap = min(gaps) if gaps else None
+        return self._support_gap is None or self._support_gap >= SUPPORT_GAP
+
     def _update_yield(self) -> None:
         """Let go of the root when the figure is blocked: a wall or a car beats the virtual actuator.
 
@@ -441,21 +494,31 @@ class Simulation:
         d = self.data
         hit = 0.0
         self._joint_yield = 1.0 - (1.0 - self._joint_yield) * self._joint_yield_decay
-        if d.ncon:
+        if d.ncon and self._in_scene:
             geoms = d.contact.geom[: d.ncon]
             mine = self._own_geom[geoms]
             other = ~mine[:, ::-1] & ~self._floor_geom[geoms][:, ::-1]
             for i in np.flatnonzero((mine & other).any(axis=1)):
                 mujoco.mj_contactForce(self.model, d, int(i), self._force6)
                 force = abs(self._force6[0])
+                # Standing on a prop or a ledge is support, not a blow: skip upward-facing contacts
+                # under the figure (the frame's first row is the normal, from geom1 to geom2).
+                normal_z = d.contact.frame[i][2] * (1.0 if mine[i][1] else -1.0)
+                if normal_z > SUPPORT_NORMAL_Z:
+                    continue
                 hit = max(hit, force)
                 if force > self._limb_yield_force:
                     # The limb that struck gives: every joint between it and the root.
                     g = geoms[i][0] if mine[i][0] else geoms[i][1]
                     chain = self._carries[self.model.geom_bodyid[g]]
                     self._joint_yield[chain] = np.minimum(self._joint_yield[chain], YIELD_LIMB)
-        if hit > self._yield_force:
+        # Losing the ground the capture stands on (walking off a ledge) also lets go: a puppet held up
+        # in the air is not a stunt.
+        k = min(self.k, self.ref.steps)
+        strong = self._s_root[k] >= 0.5 and not self._weak[k].all()
+        if hit > self._yield_force or (strong and self._in_scene and self._unsupported()):
             self._yield = YIELD_FLOOR
+            self._knocked = True
         else:
             self._yield = 1.0 - (1.0 - self._yield) * self._yield_decay
 
@@ -469,9 +532,22 @@ class Simulation:
             self.eps, self.deps = mrac.propagate(self.eps, self.deps, g.omega_all, self.ref.dt)
             if not (self.eps.any() or self.deps.any()):
                 self._model_zero = True
+        if self._knocked:
+            # Carry on from where the knock left the figure: the root's position offset stays, its
+            # heading returns; the recover window, if any, brings it back at the end. The height
+            # settles onto whatever ground the figure now stands on.
+            nj = len(self.gains.inertia)
+            if self._support_gap is not None and self._support_gap < SUPPORT_GAP:
+                # Lower (or raise) the carried height until the standing foot meets the ground.
+                self._anchor[2] -= self._support_gap * self._settle_rate
+            self.eps[nj], self.deps[nj] = self._anchor, 0.0
         # While a part is (nearly) limp the model waits with it, so getting back follows the settling time.
-        if self._any_weak[k]:
-            self._seed_model(self._weak[k], k, root=bool(self._root_weak[k]))
+        if self._any_weak[k] or self._yield < 0.5:
+            weak = self._weak[k]
+            self._seed_model(weak, k, root=bool(self._root_weak[k]) or self._yield < 0.5)
+            if self._knocked:
+                self._anchor = self.eps[len(self.gains.inertia)].copy()
+                self._anchor[2] = self.eps[len(self.gains.inertia)][2]
 
     def _bind_views(self) -> None:
         """Array views into MuJoCo's memory; ball joints laid out in bone order avoid fancy indexing."""

@@ -113,13 +113,13 @@ def test_impulse_recovers_onto_the_capture_at_frame_end():
     cap = clip_capture("walk", "unity", duration=4.0)
     mid = (cap.frame_start + cap.frame_end) / 2
     chest = cap.clip.roles["chest"]
-    hit = Impulse(mid, chest, (150.0, 0.0, 0.0))
+    hit = Impulse(mid, chest, (200.0, 0.0, 0.0))
     shoved = pipeline.simulate(*cap.args(), sim.SimSettings(recover_frames=15), impulses=(hit,))
     calm = pipeline.simulate(*cap.args(), sim.SimSettings(recover_frames=15))
     err = np.linalg.norm(shoved.result.body_pos - shoved.reference.heads, axis=2).mean(axis=1)
     k_mid = int((mid - cap.frame_start) / cap.fps / shoved.reference.dt)
     stagger = err[k_mid:].max()
-    print(f"150 N s chest hit: pose error peaks at {stagger * 1000:.0f} mm, "
+    print(f"200 N s chest hit: pose error peaks at {stagger * 1000:.0f} mm, "
           f"{err[-1] * 1000:.1f} mm at frame_end (unperturbed {calm.report.per_step[-1] * 1000:.1f} mm)")
     assert stagger > 0.05  # it visibly staggers
     assert err[-1] <= 0.02

@@ -1,0 +1,164 @@
+"""Scenes in the physics core: obstacles, props, movers and two figures in one world."""
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+from sim_fixtures import clip_capture, sim
+
+from stunt_double.sim import pipeline, quat
+from stunt_double.sim.schedule import Impulse, StrengthSchedule
+from stunt_double.sim.world import Collider
+
+WALK_SPEED_AXIS = np.array([0.0, -1.0, 0.0])  # the synth walk heads along Blender's -Y
+
+
+def character(cap, **settings):
+    return pipeline.CharacterInput(cap.skeleton, cap.frames, cap.fps, cap.world_rot, cap.world_heads,
+                                   sim.SimSettings(**settings))
+
+
+def penetration(scene, names):
+    """Deepest contact of the figure with the named colliders during a run, metres."""
+    m, d = scene.model, scene.data
+    geoms = {mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "geom_" + n) for n in names}
+    deepest = 0.0
+    while scene.advance(1):
+        for i in range(d.ncon):
+            g1, g2 = d.contact.geom[i]
+            if (g1 in geoms) != (g2 in geoms):
+                deepest = max(deepest, -float(d.contact.dist[i]))
+    return deepest
+
+
+def test_static_obstacle_is_not_crossed():
+    cap = clip_capture("walk", "unity", duration=4.0)
+    box = Collider("box", "STATIC", "BOX", size=(1.0, 0.15, 0.25), position=(0.0, -2.0, 0.25))
+    scene = pipeline.prepare_scene([character(cap)], cap.frame_start, cap.frame_end, [box])
+    deepest = penetration(scene, ["box"])
+    res = scene.characters[0].result()
+    print(f"walk into a 0.5 m box: deepest penetration {deepest * 1000:.1f} mm")
+    assert deepest <= 0.01
+    # The capture walks straight through the box; the double cannot: its feet stay out of the box.
+    assert np.abs(res.body_pos - scene.characters[0].ref.heads).max() > 0.05
+
+
+def test_limp_figure_collapses_against_a_wall():
+    cap = clip_capture("walk", "unity", duration=4.0)
+    wall = Collider("wall", "STATIC", "BOX", size=(1.5, 0.1, 1.2), position=(0.0, -1.8, 1.2))
+    probe = pipeline.prepare_scene([character(cap)], cap.frame_start, cap.frame_end, [wall])
+    K = probe.ref.steps
+    # Limp from the moment of contact: find it first, then key the strength.
+    m, d = probe.model, probe.data
+    wall_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "geom_wall")
+    contact = None
+    while probe.advance(1):
+        if any(wall_geom in d.contact.geom[i] for i in range(d.ncon)):
+            contact = probe.k
+            break
+    assert contact is not None
+    joint = np.where(np.arange(K + 1) >= contact, 0.0, 1.0)
+    ch = character(cap, recover_frames=0)
+    ch.schedule = StrengthSchedule(joint=joint, root=np.ones(K + 1), parts=np.ones((K + 1, 6)))
+    scene = pipeline.prepare_scene([ch], cap.frame_start, cap.frame_end, [wall])
+    res = scene.run()[0]
+    floor = scene.characters[0].h.floor_height
+    print(f"limp at the wall from step {contact}: root height {res.body_pos[-1, 0, 2] - floor:.2f} m at the end")
+    assert res.body_pos[-1, 0, 2] - floor < 0.4
+
+
+def test_dynamic_obstacle_topples():
+    cap = clip_capture("walk", "unity", duration=4.0)
+    post = Collider("crate", "DYNAMIC", "BOX", size=(0.3, 0.2, 0.3), position=(0.0, -2.0, 0.3), mass=40.0)
+    scene = pipeline.prepare_scene([character(cap)], cap.frame_start, cap.frame_end, [post])
+    res = scene.run()[0]
+    pose = scene.mover_poses()["crate"]
+    tilt = np.degrees(quat.angle_between(pose[:1, 3:], pose[-1:, 3:]))[0]
+    departs = np.linalg.norm(res.body_pos[:, 0] - scene.characters[0].ref.heads[:, 0], axis=1).max()
+    print(f"40 kg crate: tilts {tilt:.0f} deg; the figure's root departs {departs:.2f} m from the capture")
+    assert tilt > 45.0
+    assert departs > 0.1  # it trips; the issue-level topple scene (tests/test_scene.py) asks for 0.3 m
+
+
+def test_car_hit_throws_the_figure():
+    cap = clip_capture("walk", "unity", duration=4.0)
+    # A car at 10 m/s along +X crossing the walker's path at y = -2 when the walker gets there (~1.5 s).
+    t_hit = 1.5
+    frames = np.array([cap.frame_start, cap.frame_end])
+    x0 = -10.0 * t_hit - 0.6
+    path = np.array([[x0, -2.0, 0.7, 1, 0, 0, 0],
+                     [x0 + 10.0 * (frames[1] - frames[0]) / cap.fps, -2.0, 0.7, 1, 0, 0, 0]])
+    car = Collider("car", "KINEMATIC", "BOX", size=(0.9, 2.0, 0.7), position=tuple(path[0, :3]),
+                   path_frames=frames, path=path)
+    scene = pipeline.prepare_scene([character(cap)], cap.frame_start, cap.frame_end, [car])
+    m, d = scene.model, scene.data
+    car_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "geom_car")
+    hit = None
+    while scene.advance(1):
+        if hit is None and any(car_geom in d.contact.geom[i] for i in range(d.ncon)):
+            hit = scene.k
+    res = scene.characters[0].result()
+    assert hit is not None
+    steps = int(1.0 / scene.ref.dt)
+    moved = res.body_pos[min(hit + steps, len(res.body_pos) - 1), 0, 0] - res.body_pos[hit, 0, 0]
+    print(f"car at 10 m/s: root moves {moved:.2f} m along the car within 1 s of contact")
+    assert moved > 1.0
+
+
+def test_walking_off_a_ledge_falls_its_height():
+    height = 0.8
+    cap = clip_capture("walk", "unity", duration=4.0)
+    lifted = pipeline.CharacterInput(cap.skeleton.__class__(
+        names=cap.skeleton.names, parents=cap.skeleton.parents, heads=cap.skeleton.heads + [0, 0, height],
+        tails=cap.skeleton.tails + [0, 0, height], rest_rotations=cap.skeleton.rest_rotations),
+        cap.frames, cap.fps, cap.world_rot, cap.world_heads + [0, 0, height], sim.SimSettings(recover_frames=0))
+    ledge = Collider("ledge", "STATIC", "BOX", size=(1.0, 1.0, height / 2), position=(0.0, -0.6, height / 2))
+    scene = pipeline.prepare_scene([lifted], cap.frame_start, cap.frame_end, [ledge], ground="ZERO")
+    res = scene.run()[0]
+    start, end = res.body_pos[0, 0, 2], res.body_pos[-40:, 0, 2].mean()
+    print(f"ledge {height} m: root from {start:.2f} m to {end:.2f} m (drop {start - end:.2f} m)")
+    assert abs((start - end) - height) <= 0.1 * height
+
+
+def test_hand_impulse_does_not_tunnel_through_a_wall():
+    cap = clip_capture("idle", "unity", duration=2.0)
+    hand = cap.clip.roles["right_hand"]
+    i = cap.skeleton.index[hand]
+    p = cap.world_heads[0, i]
+    # A thin wall 10 cm beside the hand; the hit drives the hand straight at it.
+    side = np.array([-np.sign(p[0]) if p[0] else -1.0, 0.0, 0.0])
+    wall_x = p[0] - side[0] * -0.1
+    wall = Collider("wall", "STATIC", "BOX", size=(0.02, 1.0, 1.0), position=(wall_x, p[1], 1.0))
+    ch = character(cap)
+    ch.impulses = (Impulse(cap.frame_start + 10, hand, tuple(-side * 100.0)),)
+    scene = pipeline.prepare_scene([ch], cap.frame_start, cap.frame_end, [wall])
+    res = scene.run()[0]
+    crossed = np.sign(res.body_pos[:, i, 0] - wall_x) != np.sign(p[0] - wall_x)
+    print(f"100 N s hand hit at a 4 cm wall: hand crossed on {int(crossed.sum())} steps")
+    assert not crossed.any()
+
+
+def test_two_figures_collide_but_not_with_themselves():
+    cap = clip_capture("walk", "unity", duration=3.0)
+    other = clip_capture("idle", "unity", duration=3.0)
+    shift = np.array([0.0, -2.0, 0.0])
+    b = pipeline.CharacterInput(other.skeleton.__class__(
+        names=other.skeleton.names, parents=other.skeleton.parents, heads=other.skeleton.heads + shift,
+        tails=other.skeleton.tails + shift, rest_rotations=other.skeleton.rest_rotations),
+        other.frames, other.fps, other.world_rot, other.world_heads + shift, sim.SimSettings())
+    scene = pipeline.prepare_scene([character(cap), b], cap.frame_start, cap.frame_end)
+    m, d = scene.model, scene.data
+    owner = np.full(m.nbody, -1)
+    for n, c in enumerate(scene.characters):
+        owner[c.h.body_ids] = n
+    self_contacts = cross = 0
+    while scene.advance(1):
+        for i in range(d.ncon):
+            o1, o2 = owner[m.geom_bodyid[d.contact.geom[i]]]
+            if o1 >= 0 and o2 >= 0:
+                self_contacts += o1 == o2
+                cross += o1 != o2
+    stood = scene.characters[1].result().body_pos[:, 0]
+    print(f"walker meets a standing figure: {cross} contact-steps between them, {self_contacts} self-contacts; "
+          f"the standing one is pushed {np.linalg.norm(stood[-1] - stood[0]):.2f} m")
+    assert self_contacts == 0 and cross > 0
