@@ -4,7 +4,7 @@
         [--joint-strength 0.8] [--no-root-actuator] [--blend-in 5] [--blend-out 5] \\
         [--body-mass 80] [--joint-stiffness 12] [--root-stiffness 4] \\
         [--gain-mode ADAPTIVE|MANUAL] [--settling-time 0.1] [--root-settling-time 0.2] \\
-        [--root-strength 1] [--recover-frames 10] [--output out.blend]
+        [--root-strength 1] [--recover-frames 10] [--output out.blend] [--preview sheet.png]
 
 Overrides are stored on the armature's Stunt Double settings (so the file
 remembers what was baked), the simulation runs with progress on stdout, and the
@@ -115,6 +115,12 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--blend-out", type=float, metavar="N", help="frames over which the bake fades out")
     sim.add_argument("--output", metavar="PATH",
                      help="save to this .blend (default: save the opened file in place)")
+    # issue 6: rendered preview
+    sim.add_argument("--preview", metavar="PNG",
+                     help="after a successful bake, also render a Workbench contact sheet of the range "
+                          "(capture beside simulation) to this PNG")
+    sim.add_argument("--preview-frames", type=int, default=8, metavar="N",
+                     help="frames in the --preview contact sheet (default 8)")
     return parser
 
 
@@ -170,6 +176,14 @@ def _run(args) -> int:
     else:
         raise _Exit(2, "the file has never been saved, so it cannot be saved in place: pass --output PATH")
 
+    preview_path = None
+    if args.preview:  # issue 6: checked before the run, rendered after the save
+        preview_path = os.path.abspath(os.path.expanduser(args.preview))
+        if not os.path.isdir(os.path.dirname(preview_path)):
+            raise _Exit(2, f"--preview {args.preview}: the folder {os.path.dirname(preview_path)} does not exist")
+        if args.preview_frames < 1:
+            raise _Exit(2, "--preview-frames must be at least 1")
+
     start, end = runner.resolve_range(scene, props)
     if args.start is not None:
         start = args.start
@@ -208,6 +222,13 @@ def _run(args) -> int:
     except RuntimeError as ex:
         raise _Exit(1, f"saving {output} failed: {str(ex).strip()}") from None
     print(f"Stunt Double: saved {output}", flush=True)
+    if preview_path is not None:  # issue 6
+        from . import preview
+        try:
+            preview.render_contact_sheet(scene, obj, preview_path, frames=args.preview_frames,
+                                         report=lambda m: print(m, flush=True))
+        except (StuntDoubleError, OSError, RuntimeError) as ex:
+            raise _Exit(1, f"rendering the preview {preview_path} failed: {str(ex).strip()}") from None
     return 0
 
 
