@@ -24,10 +24,10 @@ _cli_handle = None
 
 def _modules():
     from . import operators, panels
-    from .addon import overlay, properties
+    from .addon import collider_props, overlay, properties
 
     # overlay: Scene.stunt_double_view and the capture ghost's draw/load handlers (issue 6)
-    return (properties, overlay, operators, panels)
+    return (properties, collider_props, overlay, operators, panels)
 
 
 def register():

@@ -60,6 +60,44 @@ class StuntDoubleBonePart(bpy.types.PropertyGroup):
     )
 
 
+class StuntDoubleImpulse(bpy.types.PropertyGroup):
+    """One impulse event: a hit of ``magnitude`` N*s on ``bone`` at ``frame``.
+
+    The direction is ``direction`` (world space), or, when ``direction_object``
+    is set, that object's local +Z axis at the impulse's frame (the arrow of a
+    Single Arrow empty).
+    """
+
+    frame: FloatProperty(
+        name="Frame",
+        description="Scene frame of the hit (must lie inside the simulated range)",
+        default=1.0, precision=1, options=_STATIC,
+    )
+    bone: StringProperty(
+        name="Bone",
+        description="Simulated bone that receives the hit",
+        default="", options=_STATIC,
+    )
+    direction: FloatVectorProperty(
+        name="Direction",
+        description="World direction of the hit (normalised; unused when a Direction Object is set)",
+        size=3, default=(1.0, 0.0, 0.0), subtype='DIRECTION', options=_STATIC,
+    )
+    direction_object: PointerProperty(
+        type=bpy.types.Object,
+        name="Direction Object",
+        description="Take the direction from this object's local +Z axis at the hit's frame (the arrow of a "
+                    "Single Arrow empty); overrides Direction",
+        options=_STATIC,
+    )
+    magnitude: FloatProperty(
+        name="Magnitude",
+        description="Size of the impulse in newton-seconds (a strong punch is about 20-60, a car far more); "
+                    "multiplied by the receiving armature's Impact Scale",
+        default=150.0, min=0.0, max=100000.0, soft_max=1000.0, precision=1, options=_STATIC,
+    )
+
+
 class StuntDoubleSettings(bpy.types.PropertyGroup):
     # Frame range ----------------------------------------------------------------------------
     use_custom_range: BoolProperty(
@@ -206,6 +244,30 @@ class StuntDoubleSettings(bpy.types.PropertyGroup):
         default=5.0, min=0.0, max=10000.0, soft_max=50.0, precision=1,
     )
 
+    # Scene simulations and impacts -------------------------------------------------------
+    enabled: BoolProperty(
+        name="Include in Scene",
+        description="Include this armature in scene simulations: Simulate Range on any armature then "
+                    "simulates every enabled armature (and the active one) together with the scene's colliders",
+        default=False, options=_STATIC,
+    )
+    impact_scale: FloatProperty(
+        name="Impact Scale",
+        description="Multiplies the impulses this figure receives: its impulse events and the contact impulses "
+                    "of other figures and moving props (1 = physical, 2 = a hit twice as hard)",
+        default=1.0, min=0.0, max=100.0, soft_max=5.0, precision=2, options=_STATIC,
+    )
+    impulses: CollectionProperty(
+        type=StuntDoubleImpulse,
+        name="Impulses",
+        description="Impulse events applied to this figure during the simulation",
+    )
+    impulses_index: IntProperty(
+        name="Active Impulse",
+        description="Selected row of the impulse list",
+        default=0, min=0, options=_RESULT,
+    )
+
     # Result of the last run (written by the simulation) -------------------------------------
     has_result: BoolProperty(
         name="Has Result",
@@ -251,7 +313,7 @@ class StuntDoubleSettings(bpy.types.PropertyGroup):
     )
 
 
-CLASSES = (StuntDoubleBonePart, StuntDoubleSettings)
+CLASSES = (StuntDoubleBonePart, StuntDoubleImpulse, StuntDoubleSettings)
 
 
 def register() -> None:

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..sim import SimSettings, pipeline
-from ..sim.errors import StuntDoubleError
+from ..sim.errors import InvalidSetting, StuntDoubleError
 from ..sim.schedule import Impulse, StrengthSchedule, control_frames
 from . import animated, bake, rig
 
@@ -43,6 +43,7 @@ def settings_from_props(props) -> SimSettings:
         recover_frames=props.recover_frames, part_strength=tuple(props.part_strength),
         part_settling_time=tuple(props.part_settling_time),
         part_overrides=tuple((b.name, b.part) for b in props.bone_parts if b.part != "AUTO"),
+        impact_scale=getattr(props, "impact_scale", 1.0),
     )
 
 
@@ -87,16 +88,28 @@ class SimulationJob:
     """
 
     def __init__(self, scene, obj, frame_start: int, frame_end: int, settings: SimSettings,
-                 impulses: tuple[Impulse, ...] = ()) -> None:
+                 impulses: tuple[Impulse, ...] = (), scene_mode: bool | None = None) -> None:
         self.started = time.perf_counter()
         self.scene = scene
         self.object_name = obj.name
         self.settings = settings
         self.timings: dict[str, float] = {}
+        self.scene_job = None
+        # Other enabled armatures or collider objects: the whole stunt scene simulates together.
+        if scene_mode is None:
+            from . import scene_job
+            scene_mode = scene_job.has_scene(scene, obj)
+        if scene_mode:
+            from . import scene_job
+            self.scene_job = scene_job.SceneJob(scene, obj, frame_start, frame_end, settings, impulses)
+            self.rig, self.sim, self.timings = self.scene_job.rigs[0], self.scene_job.sim, self.scene_job.timings
+            return
         self.rig = _sample_without_previous_bake(scene, obj, frame_start, frame_end)
         self.timings["sample"] = time.perf_counter() - self.started
         t = time.perf_counter()
         schedule = strength_schedule(obj, frame_start, frame_end, self.rig.fps, settings)
+        impulses = tuple(impulses) + impulse_events(scene, obj, frame_start, frame_end)
+        check_impulse_bones(obj, self.rig, impulses)
         self.sim = pipeline.prepare(self.rig.skeleton, self.rig.frames, self.rig.fps, self.rig.world_rot,
                                     self.rig.world_heads, frame_start, frame_end, settings, schedule, impulses)
         self.timings["build"] = time.perf_counter() - t
@@ -107,9 +120,13 @@ class SimulationJob:
 
     def step(self, control_steps: int = 25) -> bool:
         """Advance; True while there is more to simulate."""
+        if self.scene_job is not None:
+            return self.scene_job.step(control_steps)
         return self.sim.advance(control_steps)
 
     def finish(self, obj) -> RunSummary:
+        if self.scene_job is not None:
+            return self.scene_job.finish(obj)
         while self.step(1000):
             pass
         self.timings["simulate"] = self.sim.wall_time
@@ -117,36 +134,99 @@ class SimulationJob:
         run = pipeline.finish(self.sim)
         self.timings["measure"] = time.perf_counter() - t
         t = time.perf_counter()
-        frames = np.arange(self.rig.frame_start, self.rig.frame_end + 1).astype(float)
-        heads, rots = run.result.sample(frames)
-        pose = bake.pose_matrices(self.rig, frames, heads, rots)
-        basis = bake.basis_matrices(self.rig, pose, self.rig.sim_bones)
-        channels = bake.channels_for(self.rig, frames, basis)
-        s = self.settings
-        meta = {"version": VERSION, "frame_start": self.rig.frame_start, "frame_end": self.rig.frame_end,
-                "mean_error_mm": run.report.mean_error * 1000, "max_error_mm": run.report.max_error * 1000,
-                "max_error_clean_mm": run.report.max_error_clean * 1000,
-                "foot_penetration_mm": run.report.foot_penetration * 1000,
-                "foot_penetration_clean_mm": run.report.foot_penetration_clean * 1000,
-                "glitch_frames": [float(f) for f in run.report.glitch_frames],
-                "small_glitches": _by_bone(self.sim.ref.small_glitches, self.rig.skeleton.names),
-                "root_bone": self.rig.skeleton.names[0], "floor_height": float(self.sim.h.floor_height),
-                "root_height_start": run.report.root_height_start, "root_height_end": run.report.root_height_end,
-                "settings": _settings_record(s)}
-        action, _, _ = bake.write_bake(obj, self.rig, frames, channels, s.blend_in, s.blend_out, meta)
+        action, summary = bake_character(obj, self.rig, self.sim, run, self.settings, self.started)
         self.timings["bake"] = time.perf_counter() - t
-        summary = RunSummary(
-            object_name=obj.name, frame_start=self.rig.frame_start, frame_end=self.rig.frame_end,
-            mean_error_mm=run.report.mean_error * 1000, max_error_mm=run.report.max_error * 1000,
-            foot_penetration_mm=run.report.foot_penetration * 1000,
-            seconds=time.perf_counter() - self.started, action_name=action.name, report=run.report.summary())
-        props = obj.stunt_double
-        props.last_mean_error = summary.mean_error_mm
-        props.last_max_error = summary.max_error_mm
-        props.last_seconds = summary.seconds
-        props.last_range = (summary.frame_start, summary.frame_end)
-        props.has_result = True
         return summary
+
+
+def character_channels(samples: rig.RigSamples, run) -> tuple[np.ndarray, list]:
+    """(frames, F-curve channels) of a simulated run, for ``bake_character``."""
+    frames = np.arange(samples.frame_start, samples.frame_end + 1).astype(float)
+    heads, rots = run.result.sample(frames)
+    pose = bake.pose_matrices(samples, frames, heads, rots)
+    basis = bake.basis_matrices(samples, pose, samples.sim_bones)
+    return frames, bake.channels_for(samples, frames, basis)
+
+
+def bake_character(obj, rig_samples, sim, run, s: SimSettings, started: float, extra_meta: dict | None = None,
+                   channels=None):
+    """Write one figure's run onto its "Stunt Double" track and its last-run fields; (action, summary)."""
+    frames, channels = channels if channels is not None else character_channels(rig_samples, run)
+    meta = {"version": VERSION, "frame_start": rig_samples.frame_start, "frame_end": rig_samples.frame_end,
+            "mean_error_mm": run.report.mean_error * 1000, "max_error_mm": run.report.max_error * 1000,
+            "max_error_clean_mm": run.report.max_error_clean * 1000,
+            "foot_penetration_mm": run.report.foot_penetration * 1000,
+            "foot_penetration_clean_mm": run.report.foot_penetration_clean * 1000,
+            "glitch_frames": [float(f) for f in run.report.glitch_frames],
+            "small_glitches": _by_bone(sim.ref.small_glitches, rig_samples.skeleton.names),
+            "root_bone": rig_samples.skeleton.names[0], "floor_height": float(sim.h.floor_height),
+            "root_height_start": run.report.root_height_start, "root_height_end": run.report.root_height_end,
+            "settings": _settings_record(s), **(extra_meta or {})}
+    action, _, _ = bake.write_bake(obj, rig_samples, frames, channels, s.blend_in, s.blend_out, meta)
+    summary = RunSummary(
+        object_name=obj.name, frame_start=rig_samples.frame_start, frame_end=rig_samples.frame_end,
+        mean_error_mm=run.report.mean_error * 1000, max_error_mm=run.report.max_error * 1000,
+        foot_penetration_mm=run.report.foot_penetration * 1000,
+        seconds=time.perf_counter() - started, action_name=action.name, report=run.report.summary())
+    props = obj.stunt_double
+    props.last_mean_error = summary.mean_error_mm
+    props.last_max_error = summary.max_error_mm
+    props.last_seconds = summary.seconds
+    props.last_range = (summary.frame_start, summary.frame_end)
+    props.has_result = True
+    return action, summary
+
+
+def check_impulse_bones(obj, samples: rig.RigSamples, impulses) -> None:
+    """Every impulse targets a simulated bone of ``obj`` (before the core builds anything)."""
+    simulated = samples.skeleton.index
+    for imp in impulses:
+        if imp.bone in simulated:
+            continue
+        if imp.bone in obj.data.bones:
+            raise InvalidSetting(f"an impulse on '{obj.name}' targets bone '{imp.bone}', which is not simulated "
+                                 f"(simulated bones: {', '.join(samples.skeleton.names)})")
+        raise InvalidSetting(f"an impulse on '{obj.name}' targets bone '{imp.bone}', which '{obj.name}' does not have")
+
+
+def impulse_events(scene, obj, frame_start: int, frame_end: int) -> tuple[Impulse, ...]:
+    """The armature's impulse list (``stunt_double.impulses``) as validated events.
+
+    A Direction Object gives the direction by its local +Z axis at the event's
+    frame (the arrow of a Single Arrow empty). Raises a user-facing error for a
+    bone the armature lacks, a frame outside the range or a zero direction.
+    """
+    items = list(getattr(obj.stunt_double, "impulses", ()))
+    if not items:
+        return ()
+    out = []
+    current = scene.frame_current, scene.frame_subframe
+    try:
+        for n, item in enumerate(items, 1):
+            what = f"impulse {n} of '{obj.name}'"
+            if not item.bone:
+                raise InvalidSetting(f"{what} has no bone: pick the bone that receives the hit")
+            if item.bone not in obj.data.bones:
+                raise InvalidSetting(f"{what} targets bone '{item.bone}', which '{obj.name}' does not have")
+            if not frame_start <= item.frame < frame_end:
+                raise InvalidSetting(f"{what} at frame {item.frame:g} lies outside the simulated range "
+                                     f"{frame_start}-{frame_end}: move it or remove it")
+            if item.direction_object is not None:
+                f = int(np.floor(item.frame))
+                scene.frame_set(f, subframe=float(item.frame - f))
+                d = np.array(item.direction_object.matrix_world, dtype=float)[:3, 2]
+                source = f"the +Z axis of '{item.direction_object.name}'"
+            else:
+                d = np.array(item.direction, dtype=float)
+                source = "its direction"
+            norm = float(np.linalg.norm(d))
+            if not np.isfinite(norm) or norm < 1e-9:
+                raise InvalidSetting(f"{what}: {source} is a zero vector; give it a direction")
+            out.append(Impulse(float(item.frame), item.bone, tuple(float(v) for v in d / norm * item.magnitude)))
+    finally:
+        if items and any(i.direction_object is not None for i in items):
+            scene.frame_set(current[0], subframe=current[1])
+    return tuple(out)
 
 
 def _settings_record(s: SimSettings) -> dict:
@@ -206,7 +286,8 @@ def simulate(scene, obj, frame_start: int, frame_end: int, settings: SimSettings
 def export_mjcf(scene, obj, frame_start: int, frame_end: int, settings: SimSettings, filepath: str) -> str:
     """Write the humanoid (and its floor) the range would simulate, as MJCF."""
     job = SimulationJob(scene, obj, frame_start, frame_end, settings)
-    xml = job.sim.h.to_xml()
+    sim = job.sim
+    xml = (sim.h if hasattr(sim, "h") else sim.characters[0].h).to_xml()  # a scene: the whole world
     with open(filepath, "w", encoding="utf-8") as fh:
         fh.write(xml)
     return filepath

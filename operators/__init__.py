@@ -5,9 +5,10 @@ import bpy
 
 from . import bone_parts, clear, export_mjcf, simulate
 from . import preview  # issue 6: Render Preview
+from . import impulses  # issue 4: impulse events
 
 CLASSES = (*simulate.CLASSES, *clear.CLASSES, *export_mjcf.CLASSES, *bone_parts.CLASSES,
-           *preview.CLASSES)
+           *preview.CLASSES, *impulses.CLASSES)
 
 
 def register() -> None:

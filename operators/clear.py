@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import bpy
 
-from ..addon import bake
+from ..addon import bake, scene_job
 from ..sim.errors import StuntDoubleError
 from .simulate import check_editable, poll_active_object
 
@@ -27,12 +27,15 @@ the original capture action active again"""
         except StuntDoubleError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
-        removed = bake.clear(obj)
+        # A scene run also baked other figures and dynamic props: they go with it.
+        others = scene_job.clear_scene_run(obj)
+        removed = bake.clear(obj) or bool(others)
         props = obj.stunt_double
         stale = props.has_result
         props.has_result = False
         if removed:
-            self.report({'INFO'}, f"Removed the Stunt Double result from '{obj.name}'")
+            also = f" and {', '.join(repr(n) for n in others)}" if others else ""
+            self.report({'INFO'}, f"Removed the Stunt Double result from '{obj.name}'{also}")
             return {'FINISHED'}
         if stale:
             self.report({'INFO'}, f"'{obj.name}' had no Stunt Double track left; reset its last-run info")

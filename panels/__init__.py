@@ -5,8 +5,9 @@ import bpy
 
 from . import sidebar
 from . import view  # issue 6: ghost overlay and preview sub-panel
+from . import object_panel  # issue 4: collider panel
 
-CLASSES = (*sidebar.CLASSES, *view.CLASSES)
+CLASSES = (*sidebar.CLASSES, *view.CLASSES, *object_panel.CLASSES)
 
 
 def register() -> None:

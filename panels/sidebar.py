@@ -248,4 +248,72 @@ def _draw_last_run(layout, context) -> None:
     col.label(text=f"Time taken: {props.last_seconds:.2f} s", icon='TIME')
 
 
-CLASSES = (STUNT_DOUBLE_UL_bone_parts, STUNT_DOUBLE_PT_main, STUNT_DOUBLE_PT_body_parts, STUNT_DOUBLE_PT_last_run)
+class STUNT_DOUBLE_UL_impulses(bpy.types.UIList):
+    """Impulse events: frame, bone and magnitude."""
+
+    bl_idname = "STUNT_DOUBLE_UL_impulses"
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0, flt_flag=0):
+        try:
+            row = layout.row(align=True)
+            row.label(text=f"{item.frame:g}", icon='FORCE_FORCE')
+            row.label(text=item.bone or "(no bone)", icon='BONE_DATA')
+            row.label(text=f"{item.magnitude:g} N*s")
+        except Exception as ex:  # never break the list
+            layout.label(text=f"{ex}", icon='ERROR')
+
+
+class STUNT_DOUBLE_PT_impulses(_SidebarPanel, bpy.types.Panel):
+    bl_idname = "STUNT_DOUBLE_PT_impulses"
+    bl_label = "Impulses"
+    bl_parent_id = "STUNT_DOUBLE_PT_main"
+    bl_options = {'DEFAULT_CLOSED'}
+
+    @classmethod
+    def poll(cls, context):
+        return _armature(context) is not None
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        _safe_draw(layout, _draw_impulses, context)
+
+
+def _draw_impulses(layout, context) -> None:
+    from ..addon import scene_colliders
+    obj = _armature(context)
+    if obj is None:
+        return
+    props = obj.stunt_double
+    layout.prop(props, "enabled")
+    layout.prop(props, "impact_scale")
+    scene_props = getattr(context.scene, "stunt_double_scene", None)
+    if scene_props is not None:
+        layout.prop(scene_props, "ground")
+    others = [o.name for o in context.scene.objects
+              if o.type == 'ARMATURE' and o is not obj and o.stunt_double.enabled]
+    colliders = scene_colliders.collider_objects(context.scene)
+    if others or colliders:
+        row = layout.row()
+        row.alignment = 'RIGHT'
+        row.label(text=f"Scene: {len(others) + 1} figure(s), {len(colliders)} collider(s)", icon='SCENE_DATA')
+    row = layout.row()
+    row.template_list(STUNT_DOUBLE_UL_impulses.bl_idname, "", props, "impulses", props, "impulses_index", rows=3)
+    col = row.column(align=True)
+    col.operator("stunt_double.impulse_add", text="", icon='ADD')
+    col.operator("stunt_double.impulse_remove", text="", icon='REMOVE')
+    if 0 <= props.impulses_index < len(props.impulses):
+        item = props.impulses[props.impulses_index]
+        col = layout.column(align=True)
+        col.prop(item, "frame")
+        col.prop_search(item, "bone", obj.data, "bones")
+        col.prop(item, "magnitude", text="Magnitude (N*s)")
+        col.prop(item, "direction_object")
+        sub = col.column(align=True)
+        sub.active = item.direction_object is None
+        sub.prop(item, "direction")
+
+
+CLASSES = (STUNT_DOUBLE_UL_bone_parts, STUNT_DOUBLE_PT_main, STUNT_DOUBLE_PT_body_parts, STUNT_DOUBLE_PT_last_run,
+           STUNT_DOUBLE_UL_impulses, STUNT_DOUBLE_PT_impulses)
