@@ -70,3 +70,16 @@ def empty_file():
     """A fresh empty .blend; read_homefile keeps the extension enabled."""
     bpy.ops.wm.read_homefile(use_empty=True)
     yield bpy.context.scene
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """Disable the add-on before the interpreter exits.
+
+    The bpy module frees its editor types after Python has shut down; a Python
+    panel still registered then crashes bpy 4.2 at exit (seen after a factory
+    reset and re-enable), which would turn a green run into exit code 139.
+    """
+    try:
+        bpy.ops.preferences.addon_disable(module=ADDON)
+    except Exception as exc:  # the run's result stands; say why teardown was not clean
+        print(f"note: could not disable {ADDON} at exit: {exc}")

@@ -83,11 +83,16 @@ def test_blender_validator_accepts_zip(blender_platform: str) -> None:
 
 @pytest.fixture(scope="session")
 def installed_module(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    # A conftest may already have redirected the user dirs and imported bpy; don't redo that.
+    # A conftest may already have redirected the user dirs, imported bpy and installed the zip; don't
+    # redo that. (Installing the same extension twice in one bpy-module session makes bpy 4.2 crash at
+    # interpreter exit while it frees editor types, after every test has passed.)
     if "bpy" not in sys.modules:
         blender_env.prepare_user_dirs(tmp_path_factory.mktemp("blender_user"))
-    import bpy  # noqa: F401
+    import bpy
 
+    if MODULE in bpy.context.preferences.addons:
+        yield MODULE
+        return
     yield blender_env.install_extension(blender_env.find_extension_zip(DIST))
 
 
