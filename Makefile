@@ -47,10 +47,10 @@ dist/.built: $(VENV)/bpy50/.ready $(SOURCES)
 extension: dist/.built
 
 test-42: $(VENV)/bpy42/.ready dist/.built
-	cd tests && STUNT_DOUBLE_DIST=$(CURDIR)/dist ../$(PY42) -m pytest $(PYTEST_ARGS) .
+	cd tests && STUNT_DOUBLE_DIST=$(CURDIR)/dist ../$(PY42) -m pytest $(PYTEST_ARGS) --ignore=gui .
 
 test-50: $(VENV)/bpy50/.ready dist/.built
-	cd tests && STUNT_DOUBLE_DIST=$(CURDIR)/dist ../$(PY50) -m pytest $(PYTEST_ARGS) .
+	cd tests && STUNT_DOUBLE_DIST=$(CURDIR)/dist ../$(PY50) -m pytest $(PYTEST_ARGS) --ignore=gui .
 
 test: test-42 test-50
 

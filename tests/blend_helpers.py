@@ -1,10 +1,14 @@
 """Scene helpers shared by the Blender-side tests."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import bpy
 import numpy as np
+
+# The third-party clips (CI always has them; see conftest for the loud warning when absent).
+DATA = Path(os.environ.get("STUNT_DOUBLE_DATA", Path(__file__).resolve().parent.parent.parent / "shared" / "data"))
 
 # Metres per file unit of each shared clip family.
 CLIP_SCALE = {"bandai_namco_dataset1": 0.01, "cmu_cgspeed_motionbuilder": 0.056444, "cmu_cgspeed_3dsmax": 0.056444}

@@ -30,7 +30,7 @@ def moving_clip(request, empty_file, tmp_path):
         path = tmp_path / "run.bvh"
         synth_bvh.write_bvh(synth_bvh.generate(motion="run", duration=3.0, fps=30, naming="cmu"), path)
         return import_bvh(path, 1.0)
-    from conftest import DATA
+    from blend_helpers import DATA
     if not DATA.is_dir():
         pytest.skip("shared data missing")
     return import_bvh(DATA / "bvh" / request.param)

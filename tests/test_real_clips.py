@@ -8,7 +8,7 @@ import bpy
 import numpy as np
 import pytest
 from blend_helpers import bone_heads, clip_range, import_bvh
-from conftest import DATA
+from blend_helpers import DATA
 
 CLIPS = sorted(p.relative_to(DATA).as_posix() for p in (DATA / "bvh").glob("*/*.bvh")) if DATA.is_dir() else ["missing"]
 GLITCH_MARGIN_S = 0.5
