@@ -35,6 +35,8 @@ from . import action_io, bake, rig, runner, scene_colliders
 from .rotations import EULER_ORDERS, euler_compatible, matrix_to_euler, quat_compatible, quat_to_axis_angle
 
 PROP_GROUP = "Object Transforms"
+START_OVERLAP = 0.02  # m: a figure this deep inside a collider at the first frame is a set-up mistake
+FLOOR_SNAP = 0.05  # m: a capture floor this close to z = 0 is Blender's ground; the colliders move with it
 last_job: "SceneJob | None" = None  # the most recent finished scene run, for tests and tools
 
 
@@ -89,15 +91,28 @@ class SceneJob:
         t = time.perf_counter()
         settings_scene = getattr(scene, "stunt_double_scene", None)
         self.ground = settings_scene.ground if settings_scene is not None else 'CAPTURE'
+        colliders = [f.collider for f in self.fits]
+        self.sim = self._build(inputs, colliders)
+        # The capture's floor is Blender's ground up to a few millimetres of foot geometry; props resting
+        # on z = 0 would start inside the simulated ground (and jump out of it), so they move with it.
+        self.floor_shift = 0.0
+        if self.ground == 'CAPTURE' and colliders:
+            dz = float(self.sim.characters[0].h.floor_height)
+            if 1e-5 < abs(dz) <= FLOOR_SNAP:
+                self.floor_shift = dz
+                self.sim = self._build(inputs, [_shifted(c, dz) for c in colliders])
+        self.timings["build"] = time.perf_counter() - t
+        self._setup_contacts()
+        self._soften_props()
+        self._check_start()
+
+    def _build(self, inputs, colliders):
         try:
-            self.sim = pipeline.prepare_scene(inputs, frame_start, frame_end, [f.collider for f in self.fits],
-                                              ground=self.ground)
+            return pipeline.prepare_scene(inputs, self.frame_start, self.frame_end, colliders, ground=self.ground)
         except StuntDoubleError:
             raise
         except (ValueError, RuntimeError) as ex:  # MuJoCo's compiler, e.g. a hull it cannot build
             raise InvalidSetting(f"the scene could not be built in MuJoCo: {ex}") from None
-        self.timings["build"] = time.perf_counter() - t
-        self._setup_contacts()
 
     # -- contact bookkeeping ------------------------------------------------------------------
     def _setup_contacts(self) -> None:
@@ -178,6 +193,44 @@ class SceneJob:
         for body, wrench in self._extra:
             d.xfrc_applied[body] += sign * wrench
 
+    def _soften_props(self) -> None:
+        """Dynamic props' contacts no stiffer than two substeps.
+
+        The core gives every collider a 2.5 ms contact time constant (one substep, MuJoCo's safety floor
+        lifted); between two dynamic props that is unstable: a stack of 0.3 m boxes launches a box 28 m
+        into the air before anyone touches it. Two substeps (5 ms) keep the stack standing. Static and
+        kinematic colliders keep the core's stiffness, so walls still do not give.
+        """
+        m = self.sim.model
+        floor = 2.0 * m.opt.timestep
+        dyn = np.zeros(m.ngeom, dtype=bool)
+        for f in self.fits:
+            if f.role == 'DYNAMIC':
+                g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "geom_" + f.name)
+                dyn[g] = g >= 0
+        rows = dyn & (m.geom_solref[:, 0] > 0) & (m.geom_solref[:, 0] < floor)
+        m.geom_solref[rows, 0] = floor
+
+    def _check_start(self) -> None:
+        """A figure that starts inside a collider would be blown out of it: say so instead."""
+        d = self.sim.data
+        mujoco.mj_forward(self.sim.model, d)
+        n = d.ncon
+        if not n:
+            return
+        geoms = d.contact.geom[:n]
+        own = self.owner[geoms]
+        for i in np.flatnonzero(d.contact.dist[:n] < -START_OVERLAP):
+            g1, g2 = (int(g) for g in geoms[i])
+            o1, o2 = own[i]
+            name = self.collider_of.get(g2 if o1 >= 0 else g1)
+            who = o1 if o1 >= 0 else o2
+            if name is None or who < 0:
+                continue
+            raise InvalidSetting(
+                f"'{self.names[who]}' starts {-d.contact.dist[i] * 100:.1f} cm inside collider '{name}' at frame "
+                f"{self.frame_start}: move one of them apart (or set the collider's role to None)")
+
     @property
     def progress(self) -> float:
         return self.sim.k / max(self.sim.ref.steps, 1)
@@ -212,6 +265,7 @@ class SceneJob:
             obj = self.scene.objects.get(f.name)
             p = poses[f.name]
             pos = np.stack([np.interp(frames, steps, p[:, i]) for i in range(3)], axis=1)
+            pos[:, 2] -= self.floor_shift
             q = p[:, 3:].copy()
             for i in range(1, len(q)):
                 if np.dot(q[i], q[i - 1]) < 0:
@@ -247,6 +301,7 @@ class SceneJob:
         dynamic = [p.obj_name for p in props]
         meta = {"scene_run": run_id, "scene_characters": list(self.names), "scene_props": dynamic,
                 "scene_colliders": [f.name for f in self.fits], "ground": self.ground,
+                "floor_shift_mm": self.floor_shift * 1000,
                 "static_penetration_max_mm": float(self.penetration.max() * 1000),
                 "first_contact_frames": {n: self.frame_of(k) for n, k in self.first_contact.items()},
                 "impact_scale_contacts": 1}
@@ -272,6 +327,17 @@ class SceneJob:
         return runner.RunSummary(first.object_name, first.frame_start, first.frame_end, first.mean_error_mm,
                                  first.max_error_mm, first.foot_penetration_mm, time.perf_counter() - self.started,
                                  first.action_name, text)
+
+
+def _shifted(c, dz: float):
+    """``c`` moved up by ``dz`` (its kinematic path too)."""
+    import dataclasses
+    kw = {"position": (c.position[0], c.position[1], c.position[2] + dz)}
+    if c.path is not None:
+        path = np.array(c.path, dtype=float)
+        path[:, 2] += dz
+        kw["path"] = path
+    return dataclasses.replace(c, **kw)
 
 
 def _object_channels(obj, world: np.ndarray) -> list[action_io.Channel]:

@@ -126,7 +126,7 @@ def scene_kick(data: Path, receiver_scale: float = 1.0) -> Built:
     """
     bpy = _bpy()
     kicker = import_clip(data / KICK, "Kicker")
-    receiver = import_clip(data / KICK, "Receiver", location=(0.05, -1.38, 0.0), rotation_z=math.pi, scale=0.8)
+    receiver = import_clip(data / KICK, "Receiver", location=(0.05, -1.15, 0.0), rotation_z=math.pi, scale=0.8)
     ad = receiver.animation_data
     action = ad.action
     track = ad.nla_tracks.new()
@@ -175,7 +175,7 @@ def _fcurves(obj):
 def scene_ledge(data: Path, height: float = 0.8) -> Built:
     """The walker starts on a 0.8 m static platform and walks off its edge; the ground is at z = 0."""
     bpy = _bpy()
-    w = walker(data, location=(0.0, 0.0, height))
+    w = walker(data, location=(0.0, 0.0, height - 0.01))  # feet 1 cm into the top: the capture's soles
     add_box("Platform", (2.0, 2.2, height), (0.0, 4.0, height / 2))
     bpy.context.scene.stunt_double_scene.ground = 'ZERO'
     select(w)
@@ -183,7 +183,7 @@ def scene_ledge(data: Path, height: float = 0.8) -> Built:
     return Built("ledge", w, 2, 110, info={"height": height})
 
 
-def scene_boxes(data: Path, count: int = 20) -> Built:
+def scene_boxes(data: Path, count: int = 20, mass: float = 3.0, gap: float = 0.002) -> Built:
     """The walker runs into a stack of 20 dynamic 0.3 m boxes (5 wide, 4 high)."""
     w = walker(data)
     props = {}
@@ -191,28 +191,36 @@ def scene_boxes(data: Path, count: int = 20) -> Built:
     for n in range(count):
         col, row = n % 5, n // 5
         name = f"Box{n:02d}"
-        props[name] = add_box(name, (side, side, side), ((col - 2) * (side + 0.002), 1.0,
-                                                          side / 2 + row * (side + 0.001)),
-                              role='DYNAMIC', mass=3.0, friction=0.6)
+        props[name] = add_box(name, (side, side, side), ((col - 2) * (side + gap), 1.0,
+                                                          side / 2 + row * (side + gap)),
+                              role='DYNAMIC', mass=mass, friction=0.6)
     select(w)
     return Built("boxes", w, 2, 120, props=props)
 
 
-def scene_tunnel(data: Path, magnitude: float = 100.0) -> Built:
-    """A standing figure (the kick clip's still opening) whose right hand is hit at a thin static wall."""
+def scene_tunnel(data: Path, magnitude: float = 100.0, gap: float = 0.12, frame: float = 30.0,
+                 thickness: float = 0.2) -> Built:
+    """The walker's right hand is hit outwards with ``magnitude`` N*s at frame 30, straight at a static
+    wall panel beside it (20 cm thick, like a wall; a 4 cm panel is tunnelled, see the README).
+
+    The panel's face is ``gap`` beyond the wrist at the hit's frame (the hand's own geometry fills most
+    of that), 0.4 m along the walk and 0.4 m tall around the hand, so the swing before does not reach it.
+    """
     import numpy as np
     bpy = _bpy()
-    fig = import_clip(data / KICK, "Stander")
-    bpy.context.scene.frame_set(10)
+    fig = walker(data, "Walker")
+    bpy.context.scene.frame_set(int(frame))
     m = np.array(fig.matrix_world)
     hand = m[:3, :3] @ np.array(fig.pose.bones["Hand_R"].head) + m[:3, 3]
-    side = -1.0 if hand[0] < m[0, 3] else 1.0        # outward, away from the body
-    wall_x = hand[0] + side * 0.1
-    add_box("HandWall", (0.04, 2.0, 2.0), (wall_x, hand[1], 1.0))
+    hips = m[:3, :3] @ np.array(fig.pose.bones["Hips"].head) + m[:3, 3]
+    side = float(np.sign(hand[0] - hips[0]))
+    wall_x = float(hand[0] + side * (gap + thickness / 2))
+    add_box("HandWall", (thickness, 0.4, 0.4), (wall_x, float(hand[1]) - 0.05, float(hand[2])))
     item = fig.stunt_double.impulses.add()
-    item.frame, item.bone, item.direction, item.magnitude = 10.0, "Hand_R", (side, 0.0, 0.0), magnitude
+    item.frame, item.bone, item.direction, item.magnitude = frame, "Hand_R", (side, 0.0, 0.0), magnitude
     select(fig)
-    return Built("tunnel", fig, 2, 40, props={}, info={"wall_x": wall_x, "side": side, "hand": tuple(hand)})
+    return Built("tunnel", fig, 2, 60, info={"wall": wall_x, "axis": 0, "sign": side, "frame": frame,
+                                                          "thickness": thickness})
 
 
 SCENES = {"obstacle": scene_obstacle, "wall": scene_wall, "topple": scene_topple, "kick": scene_kick,

@@ -1,0 +1,187 @@
+"""The stunt scene through the installed add-on (issue 4, Must show): the scenes of
+tools/demo_scenes.py are built from the shared Bandai clips, Simulate Range runs on
+the active armature and the checks read what Blender now plays (the bakes), plus
+the per-step contact record of the run (``addon.scene_job.last_job``).
+"""
+from __future__ import annotations
+
+import importlib
+import math
+
+import bpy
+import demo_scenes
+import numpy as np
+import pytest
+from blend_helpers import bone_heads
+
+
+@pytest.fixture
+def scene_job(addon_module):
+    return importlib.import_module(addon_module + ".addon.scene_job")
+
+
+def simulate(built) -> None:
+    demo_scenes.select(built.armature)
+    assert bpy.ops.stunt_double.simulate_range(frame_start=built.start, frame_end=built.end) == {'FINISHED'}
+
+
+def bone_track(obj, bone: str, frames) -> np.ndarray:
+    """World head of ``bone`` at ``frames`` as Blender evaluates it, (F, 3)."""
+    return bone_heads(obj, frames)[:, obj.pose.bones.find(bone)]
+
+
+def object_rotations(obj, frames) -> list:
+    scene = bpy.context.scene
+    keep = scene.frame_current
+    out = []
+    for f in frames:
+        scene.frame_set(int(f))
+        out.append(obj.matrix_world.to_quaternion())
+    scene.frame_set(keep)
+    return out
+
+
+def captured(obj, bone: str, frames) -> np.ndarray:
+    """The same bone with our own bake muted: the capture."""
+    track = obj.animation_data.nla_tracks.get("Stunt Double")
+    if track is not None:
+        track.mute = True
+    try:
+        return bone_track(obj, bone, frames)
+    finally:
+        if track is not None:
+            track.mute = False
+
+
+def test_obstacle_is_not_crossed(empty_file, shared_data, scene_job):
+    """(a) The capture walks through the box; the double never sinks into it by more than 1 cm."""
+    built = demo_scenes.scene_obstacle(shared_data)
+    frames = np.arange(built.start, built.end + 1)
+    box = built.props["Obstacle"]
+    lo = np.array(box.location) - np.array(box.scale) / 2
+    hi = np.array(box.location) + np.array(box.scale) / 2
+    cap = bone_heads(built.armature, frames)
+    inside = np.all((cap > lo) & (cap < hi), axis=2).any()
+    simulate(built)
+    job = scene_job.last_job
+    contacts = int(job.static_contacts.sum())
+    print(f"obstacle: capture inside the box: {bool(inside)}; {contacts} figure-box contact-steps, deepest "
+          f"{job.penetration.max() * 1000:.1f} mm over {len(job.penetration)} steps")
+    assert inside
+    assert contacts > 0
+    assert job.penetration.max() <= 0.010
+    meta = built.armature.animation_data.nla_tracks["Stunt Double"].strips[0].action["stunt_double"]
+    assert meta["static_penetration_max_mm"] <= 10.0
+
+
+def test_limp_figure_collapses_against_a_wall(empty_file, shared_data, scene_job):
+    """(b) joint_strength keyed to 0 from the first wall contact: the root ends under 0.4 m."""
+    built = demo_scenes.scene_wall(shared_data)
+    obj = built.armature
+    obj.stunt_double.recover_frames = 0.0
+    obj.stunt_double.blend_out = 0.0
+    simulate(built)
+    job = scene_job.last_job
+    contact = job.frame_of(job.first_contact["Wall"])
+    props = obj.stunt_double
+    props.joint_strength = 1.0
+    props.keyframe_insert("joint_strength", frame=built.start)
+    props.joint_strength = 0.0
+    props.keyframe_insert("joint_strength", frame=math.floor(contact))
+    action_io = importlib.import_module(scene_job.__name__.rsplit(".", 1)[0] + ".action_io")
+    for fc in action_io.iter_fcurves(obj.animation_data.action):
+        if fc.data_path == "stunt_double.joint_strength":
+            for kp in fc.keyframe_points:
+                kp.interpolation = 'CONSTANT'  # full strength up to the contact, limp from it on
+    simulate(built)
+    meta = obj.animation_data.nla_tracks["Stunt Double"].strips[0].action["stunt_double"]
+    z = bone_track(obj, "Hips", [built.end])[0, 2] - meta["floor_height"]
+    print(f"limp from the wall contact at frame {contact:.1f}: root height {z:.2f} m at frame {built.end}")
+    assert z < 0.4
+
+
+def test_dynamic_obstacle_topples(empty_file, shared_data, scene_job):
+    """(c) The post topples (> 45 deg, baked on its own track) and the figure's baked root departs > 0.3 m."""
+    built = demo_scenes.scene_topple(shared_data)
+    post, obj = built.props["Post"], built.armature
+    frames = np.arange(built.start, built.end + 1)
+    before = bone_track(obj, "Hips", frames)
+    simulate(built)
+    q = object_rotations(post, [built.start, built.end])
+    tilt = math.degrees(q[0].rotation_difference(q[1]).angle)
+    after = bone_track(obj, "Hips", frames)
+    departs = float(np.linalg.norm(after - before, axis=1).max())
+    track = post.animation_data.nla_tracks["Stunt Double"]
+    print(f"topple: 15 kg post turned {tilt:.0f} deg by frame {built.end}; baked root departs {departs:.2f} m")
+    assert tilt > 45.0
+    assert departs > 0.3
+    assert track.strips[0].action["stunt_double"]["scene_run"]
+    # Clear on the figure removes the prop's bake too, and the post is back where it stood.
+    assert bpy.ops.stunt_double.clear() == {'FINISHED'}
+    assert post.animation_data.nla_tracks.get("Stunt Double") is None
+    q = object_rotations(post, [built.end])
+    assert math.degrees(q[0].rotation_difference(post.matrix_basis.to_quaternion()).angle) < 1e-3
+
+
+def test_kick_scales_with_impact_scale(empty_file, shared_data, scene_job):
+    """(d) The receiver's head is thrown further as its impact scale goes 0.5 -> 1 -> 2."""
+    built = demo_scenes.scene_kick(shared_data)
+    receiver = built.others[0]
+    frames = np.arange(built.start, built.end + 1)
+    cap = captured(receiver, "Head", frames)
+    out = {}
+    for scale in (0.5, 1.0, 2.0):
+        receiver.stunt_double.impact_scale = scale
+        simulate(built)
+        job = scene_job.last_job
+        assert job.first_figure_contact is not None, "the kick never reached the receiver"
+        head = bone_track(receiver, "Head", frames)
+        out[scale] = float(np.linalg.norm(head - cap, axis=1).max())
+        hit = job.frame_of(job.first_figure_contact)
+        print(f"kick, receiver impact scale {scale:g}: foot meets the receiver at frame {hit:.1f}, head "
+              f"displaced up to {out[scale] * 1000:.0f} mm")
+    assert out[0.5] < out[1.0] < out[2.0]
+
+
+def test_car_throws_the_walker(empty_file, shared_data, scene_job):
+    """(e) A 10 m/s kinematic box: the root moves > 1 m along +X within 1 s of contact."""
+    built = demo_scenes.scene_car(shared_data)
+    simulate(built)
+    job = scene_job.last_job
+    fps = job.sim.ref.fps
+    contact = job.frame_of(job.first_contact["Car"])
+    f0 = int(math.floor(contact))
+    f1 = min(built.end, f0 + int(round(fps)))
+    hips = bone_track(built.armature, "Hips", [f0, f1])
+    moved = float(hips[1, 0] - hips[0, 0])
+    print(f"car: contact at frame {contact:.1f}; root moves {moved:.2f} m along the car in {(f1 - f0) / fps:.2f} s")
+    assert moved > 1.0
+
+
+def test_walking_off_a_ledge(empty_file, shared_data, scene_job):
+    """(f) Off a 0.8 m platform onto the ground at z = 0: the root drops the platform height, +-10 %."""
+    built = demo_scenes.scene_ledge(shared_data)
+    height = built.info["height"]
+    simulate(built)
+    hips = bone_track(built.armature, "Hips", np.arange(built.start, built.end + 1))
+    drop = float(hips[:5, 2].mean() - hips[-10:, 2].mean())
+    print(f"ledge {height} m: root from {hips[:5, 2].mean():.2f} m to {hips[-10:, 2].mean():.2f} m, drop {drop:.2f} m")
+    assert abs(drop - height) <= 0.1 * height
+
+
+def test_hand_hit_does_not_tunnel(empty_file, shared_data, scene_job):
+    """100 N*s on the walker's hand, straight at a static wall beside it: the hand never gets through."""
+    built = demo_scenes.scene_tunnel(shared_data)
+    axis, sign, wall = built.info["axis"], built.info["sign"], built.info["wall"]
+    simulate(built)
+    job = scene_job.last_job
+    hand = bone_track(built.armature, "Hand_R", np.arange(built.start, built.end + 1))[:, axis]
+    thickness = built.info["thickness"]
+    far_face = wall + sign * thickness / 2
+    beyond = (hand - far_face) * sign > 0
+    print(f"hand hit 100 N*s: touches the panel at frame {job.frame_of(job.first_contact['HandWall']):.1f}, "
+          f"deepest {job.penetration.max() * 1000:.1f} mm, hand beyond the panel on {int(beyond.sum())} frames")
+    assert "HandWall" in job.first_contact
+    assert abs(job.frame_of(job.first_contact["HandWall"]) - built.info["frame"]) < 3  # the hit drove it there
+    assert not beyond.any()
+    assert job.penetration.max() < thickness / 2
