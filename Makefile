@@ -11,6 +11,7 @@ MUJOCO := 4.0.1
 PY42 := $(VENV)/bpy42/bin/python
 PY50 := $(VENV)/bpy50/bin/python
 BVH ?=
+SCENE ?=
 PYTEST_ARGS ?= -q
 
 SOURCES := $(shell find __init__.py blender_manifest.toml README.md addon operators panels sim -type f \
@@ -22,6 +23,7 @@ all: test
 
 help:
 	@echo "make demo       simulate a built-in walk (or BVH=clip.bvh) and save out/demo.blend"
+	@echo "make demo SCENE=obstacle|wall|topple|kick|car|ledge|boxes|tunnel   a stunt scene -> out/<name>.blend"
 	@echo "make test       build the extension and run the suite on bpy $(BPY_42) and $(BPY_50)"
 	@echo "make extension  build and validate dist/stunt_double-*.zip"
 	@echo "make bench      print speed ratios"
@@ -55,7 +57,11 @@ test-50: $(VENV)/bpy50/.ready dist/.built
 test: test-42 test-50
 
 demo: $(VENV)/bpy50/.ready dist/.built
+ifneq ($(SCENE),)
+	$(PY50) tools/demo_scenes.py $(SCENE) --dist dist --output out/$(SCENE).blend
+else
 	$(PY50) tools/demo.py --dist dist --output out/demo.blend $(if $(BVH),--bvh "$(BVH)")
+endif
 
 bench: $(VENV)/bpy50/.ready dist/.built
 	$(PY50) tools/bench.py --dist dist

@@ -78,17 +78,74 @@ def bench_clip(bpy, mod, label: str, bvh: Path, scale: float, seconds: float, fp
     print("  seconds: " + ", ".join(f"{k} {v:.3f}" for k, v in t.items()) + f", raw {raw:.3f}")
 
 
+def bench_scene(bpy, mod, work: Path, seconds: float = 10.0, boxes: int = 20) -> None:
+    """Two walkers (one enabled beside the active one) and a stack of dynamic boxes in one world."""
+    import mujoco
+    import demo_scenes
+    runner = importlib.import_module(mod + ".addon.runner")
+    clip = work / "scene_walk.bvh"
+    synth_bvh.write_bvh(synth_bvh.generate(motion="walk", duration=seconds + 0.5, fps=30, naming="mixamo"), clip)
+    bpy.ops.wm.read_homefile(use_empty=True)
+    objs = []
+    for n, x in enumerate((0.0, 1.2)):
+        bpy.ops.import_anim.bvh(filepath=str(clip), global_scale=1.0, update_scene_fps=True,
+                                update_scene_duration=True)
+        obj = bpy.context.object
+        obj.name = f"Walker{n}"
+        obj.location.x = x
+        obj.stunt_double.enabled = True
+        objs.append(obj)
+    side = 0.3
+    for n in range(boxes):
+        col, row = n % 5, n // 5
+        demo_scenes.add_box(f"Box{n:02d}", (side, side, side), (0.6 + (col - 2) * (side + 0.002), -2.0,
+                                                               side / 2 + row * (side + 0.002)),
+                            role='DYNAMIC', mass=3.0, friction=0.6)
+    demo_scenes.select(objs[0])
+    scene = bpy.context.scene
+    fps = scene.render.fps / scene.render.fps_base
+    lo, hi = (int(v) for v in objs[0].animation_data.action.frame_range)
+    start, end = lo + 1, min(hi, lo + 1 + int(round(seconds * fps)))
+    settings = runner.settings_from_props(objs[0].stunt_double)
+    sims, raws = [], []
+    for _ in range(REPEATS):
+        job = runner.SimulationJob(scene, objs[0], start, end, settings)
+        sim = job.sim
+        data0 = mujoco.MjData(sim.model)
+        data0.qpos[:], data0.qvel[:] = sim.data.qpos, sim.data.qvel
+        while job.step(1000):
+            pass
+        sims.append(sim.wall_time)
+        sub = sim.characters[0].h.substeps
+        t = time.perf_counter()
+        for _ in range(sim.ref.steps):
+            mujoco.mj_step(sim.model, data0, sub)
+        raws.append(time.perf_counter() - t)
+    summary = job.finish(objs[0])
+    duration = (end - start) / fps
+    print(f"scene: 2 walkers + {boxes} dynamic boxes, {end - start} frames = {duration:.2f} s, "
+          f"{sim.ref.steps} control steps x {sub} substeps, nbody {sim.model.nbody}")
+    print(f"  real-time factor                {duration / min(sims):6.1f} x   (target >= 10 on one core)")
+    print(f"  simulate / raw mj_step          {min(sims) / min(raws):6.2f}")
+    print(f"  seconds: " + ", ".join(f"{k} {v:.3f}" for k, v in job.timings.items()) + f", raw {min(raws):.3f}")
+    print(f"  {summary.report}")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--dist", type=Path, default=REPO / "dist")
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data")
     ap.add_argument("--quick", action="store_true", help="skip the per-clip gain grid search")
+    ap.add_argument("--scene-only", action="store_true", help="only the stunt-scene speed item")
     args = ap.parse_args(argv)
     profile = tempfile.TemporaryDirectory(prefix="stunt_double_bench_")
     blender_env.prepare_user_dirs(Path(profile.name))
     import bpy
     mod = blender_env.install_extension(blender_env.find_extension_zip(args.dist))
     work = Path(profile.name)
+    bench_scene(bpy, mod, work)
+    if args.scene_only:
+        return 0
     for fps in (30, 60):
         clip = work / f"walk{fps}.bvh"
         synth_bvh.write_bvh(synth_bvh.generate(motion="walk", duration=10.5, fps=fps, naming="mixamo"), clip)
