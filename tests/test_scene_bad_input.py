@@ -86,3 +86,19 @@ def test_impulse_direction_from_an_empty(empty_file, shared_data):
     item.frame, item.bone, item.direction_object, item.magnitude = 20.0, "Chest", empty, 40.0
     demo_scenes.select(built.armature)
     assert bpy.ops.stunt_double.simulate_range(frame_start=built.start, frame_end=built.end) == {'FINISHED'}
+
+
+def test_impulse_list_operators_and_panels(empty_file, shared_data):
+    built = demo_scenes.scene_obstacle(shared_data)
+    obj = built.armature
+    demo_scenes.select(obj)
+    assert bpy.ops.stunt_double.impulse_add() == {'FINISHED'}
+    assert bpy.ops.stunt_double.impulse_add() == {'FINISHED'}
+    props = obj.stunt_double
+    assert len(props.impulses) == 2 and props.impulses_index == 1
+    assert props.impulses[0].bone in obj.data.bones and props.impulses[0].magnitude == 150.0
+    assert bpy.ops.stunt_double.impulse_remove() == {'FINISHED'}
+    assert len(props.impulses) == 1
+    assert hasattr(bpy.types, "STUNT_DOUBLE_PT_collider") and hasattr(bpy.types, "STUNT_DOUBLE_PT_impulses")
+    assert bpy.context.scene.stunt_double_scene.ground == 'CAPTURE'
+    assert built.props["Obstacle"].stunt_double_collider.role == 'STATIC'
