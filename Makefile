@@ -17,7 +17,7 @@ PYTEST_ARGS ?= -q
 SOURCES := $(shell find __init__.py blender_manifest.toml README.md addon operators panels sim -type f \
              \( -name '*.py' -o -name '*.toml' -o -name '*.md' \) 2>/dev/null)
 
-.PHONY: all venv extension test test-42 test-50 demo bench clean help
+.PHONY: all venv extension test test-42 test-50 test-gui demo bench clean help
 
 all: test
 
@@ -26,6 +26,7 @@ help:
 	@echo "make demo SCENE=obstacle|wall|topple|kick|car|ledge|boxes|tunnel   a stunt scene -> out/<name>.blend"
 	@echo "make test       build the extension and run the suite on bpy $(BPY_42) and $(BPY_50)"
 	@echo "make extension  build and validate dist/stunt_double-*.zip"
+	@echo "make test-gui   real-window tests: Debian's Blender 3.4 under Xvfb, screenshots in out/gui/"
 	@echo "make bench      print speed ratios"
 
 $(VENV)/bpy42/.ready:
@@ -55,6 +56,14 @@ test-50: $(VENV)/bpy50/.ready dist/.built
 	cd tests && STUNT_DOUBLE_DIST=$(CURDIR)/dist ../$(PY50) -m pytest $(PYTEST_ARGS) --ignore=gui .
 
 test: test-42 test-50
+
+# Real-window tests (issue 6): installs blender/xvfb/xdotool/imagemagick/python3-numpy if missing, fetches the
+# mujoco-core wheel for Blender's Python into build/gui, then drives Debian's Blender 3.4 under Xvfb.
+GUI_CACHE := build/gui
+test-gui: $(VENV)/bpy50/.ready
+	tests/gui/provision.sh $(GUI_CACHE) $(PY50)
+	STUNT_DOUBLE_GUI=1 STUNT_DOUBLE_GUI_CACHE=$(CURDIR)/$(GUI_CACHE) STUNT_DOUBLE_GUI_OUT=$(CURDIR)/out/gui \
+		$(PY50) -m pytest -p no:cacheprovider --confcutdir tests/gui $(PYTEST_ARGS) tests/gui
 
 demo: $(VENV)/bpy50/.ready dist/.built
 ifneq ($(SCENE),)

@@ -94,6 +94,9 @@ def main(argv: list[str] | None = None) -> int:
           f"blend in {strip.blend_in:g} / out {strip.blend_out:g}")
     bpy.ops.wm.save_as_mainfile(filepath=str(out))
     print(f"saved {out}")
+    sheet = out.with_name(out.stem + "_preview.png")
+    bpy.ops.stunt_double.render_preview(filepath=str(sheet), frames=8)  # issue 6: contact sheet
+    print(f"preview contact sheet (capture left, simulation right in every cell): {sheet}")
     return 0
 
 
