@@ -224,6 +224,8 @@ def op_setup(args):
     space.show_region_ui = True
     scene.stunt_double_view.show_ghost = True
     scene.stunt_double_view.ghost_offset = args.get("ghost_offset", (1.0, 0.0, 0.0))
+    for key, value in args.get("settings", {}).items():
+        setattr(obj.stunt_double, key, value)
     with _override():
         bpy.ops.view3d.view_axis(type='RIGHT')
         bpy.ops.view3d.view_all(center=False)
@@ -309,6 +311,8 @@ def op_set_frame(args):
 def op_frame_view(args):
     with _override():
         bpy.ops.view3d.view_selected()
+        for _ in range(args.get("zoom_out", 0)):
+            bpy.ops.view3d.zoom(delta=-1)
     return True
 
 

@@ -240,7 +240,8 @@ def _show_stunt_double_tab(g: Gui, layout) -> str:
 
 
 def test_01_sidebar_tab_draws_every_control(gui):
-    setup = gui.call("setup", bvh=str(gui.bvh), ghost_offset=[0.0, 1.2, 0.0])
+    # A softer double than the default, so the ghost's error colours vary along the walk.
+    setup = gui.call("setup", bvh=str(gui.bvh), ghost_offset=[0.0, -0.9, 0.0], settings={"settling_time": 0.3})
     assert setup["import"] == ["FINISHED"]
     gui.armature = setup["armature"]
     time.sleep(0.5)
@@ -318,7 +319,7 @@ def test_03_simulate_to_completion_bakes_the_track(gui):
     assert after != gui.before
     assert any(t[0] == "Stunt Double" for t in after["objects"][gui.armature]["tracks"])
     gui.call("set_frame", frame=40)
-    gui.call("frame_view")
+    gui.call("frame_view", zoom_out=3)
     gui.call("reset_probe")
     time.sleep(0.8)
     probe = gui.wait_for("the ghost to draw", lambda: (p := gui.call("probe"))["overlay"].get("objects") and p,
