@@ -494,6 +494,11 @@ def _geom_bottom(model: mujoco.MjModel, data: mujoco.MjData, g: int) -> float:
 
 
 def geom_bottoms(model: mujoco.MjModel, data: mujoco.MjData, geoms: np.ndarray) -> np.ndarray:
+    """Lowest world z of each geom; boxes (the feet) in one vectorised pass."""
+    geoms = np.asarray(geoms, dtype=int)
+    if len(geoms) and np.all(model.geom_type[geoms] == mujoco.mjtGeom.mjGEOM_BOX):
+        rz = data.geom_xmat[geoms][:, 6:9]  # row 2 of each rotation
+        return data.geom_xpos[geoms, 2] - np.einsum("ij,ij->i", np.abs(rz), model.geom_size[geoms])
     return np.array([_geom_bottom(model, data, int(g)) for g in geoms])
 
 

@@ -54,10 +54,12 @@ YIELD_FLOOR = 0.05    # root strength right after such a hit
 SUPPORT_TOLERANCE = 0.03  # m: a capture foot this close to its floor is standing on it
 ANCHOR_SETTLE = 0.3      # s: after a knock the root height follows the ground the figure stands on
 SUPPORT_NORMAL_Z = 0.7   # a contact whose normal points this much up under the figure carries it
+SUPPORT_EVERY = 4        # control steps between support checks
+HIT_EVERY = 1            # control steps between contact-force checks
 SUPPORT_GAP = 0.15        # m: no ground within this below the double's standing feet means it falls
 YIELD_LIMB_FORCE_G = 0.05  # contact force on a limb (body weights) that makes its joints give
 YIELD_LIMB = 0.2      # their strength right after it
-MAX_SPEED = 200.0   # rad/s or m/s in any dof: nothing human moves this fast
+MAX_SPEED = 1000.0  # rad/s or m/s in any dof: a hit hand may spin at a few hundred; a blow-up goes far past
 ProgressCallback = Callable[[float], bool]  # fraction done -> keep going?
 
 
@@ -475,11 +477,13 @@ class Simulation:
             return False  # the capture itself is in the air (a run, a jump): so may the double be
         m, d = self.model, self.data
         gaps = []
-        for g in np.asarray(self.h.foot_geoms)[stance]:
+        feet = np.asarray(self.h.foot_geoms)[stance]
+        bottoms = geom_bottoms(m, d, feet)
+        for g, bottom in zip(feet, bottoms):
             start = d.geom_xpos[g].copy()
             dist = mujoco.mj_ray(m, d, start, self._down, None, 1, int(m.geom_bodyid[g]), self._ray_geom)
             if dist >= 0:
-                gaps.append(geom_bottoms(m, d, np.array([g]))[0] - (start[2] - dist))
+                gaps.append(bottom - (start[2] - dist))
         self._support_gap = min(gaps) if gaps else None
         return self._support_gap is None or self._support_gap >= SUPPORT_GAP
 
@@ -494,13 +498,15 @@ class Simulation:
         d = self.data
         hit = 0.0
         self._joint_yield = 1.0 - (1.0 - self._joint_yield) * self._joint_yield_decay
-        if d.ncon and self._in_scene:
+        if d.ncon and self._in_scene and self.k % HIT_EVERY == 0:
             geoms = d.contact.geom[: d.ncon]
             mine = self._own_geom[geoms]
             other = ~mine[:, ::-1] & ~self._floor_geom[geoms][:, ::-1]
-            for i in np.flatnonzero((mine & other).any(axis=1)):
-                mujoco.mj_contactForce(self.model, d, int(i), self._force6)
-                force = abs(self._force6[0])
+            rows = np.flatnonzero((mine & other).any(axis=1))
+            # Elliptic cones keep each contact's normal force in its first constraint row.
+            addr = d.contact.efc_address[rows]
+            normal = np.where(addr >= 0, np.abs(d.efc_force[np.maximum(addr, 0)]), 0.0)
+            for i, force in zip(rows, normal):
                 # Standing on a prop or a ledge is support, not a blow: skip upward-facing contacts
                 # under the figure (the frame's first row is the normal, from geom1 to geom2).
                 normal_z = d.contact.frame[i][2] * (1.0 if mine[i][1] else -1.0)
@@ -516,7 +522,9 @@ class Simulation:
         # in the air is not a stunt.
         k = min(self.k, self.ref.steps)
         strong = self._s_root[k] >= 0.5 and not self._weak[k].all()
-        if hit > self._yield_force or (strong and self._in_scene and self._unsupported()):
+        # A fall shows over several steps; looking every few keeps the ray casts cheap.
+        falling = strong and self._in_scene and self.k % SUPPORT_EVERY == 0 and self._unsupported()
+        if hit > self._yield_force or falling:
             self._yield = YIELD_FLOOR
             self._knocked = True
         else:

@@ -26,6 +26,7 @@ KINEMATIC_MASS = 1e5  # kg: nothing a figure does slows it down
 # (stable here because the figure's own contacts keep the default softness).
 CONTACT_SOLREF = [0.0025, 1.0]
 CONTACT_SOLIMP = [0.95, 0.99, 0.001, 0.5, 2.0]
+PROP_SOLREF = [0.005, 1.0]
 
 
 @dataclass(frozen=True)
@@ -111,9 +112,12 @@ def add_colliders(spec: mujoco.MjSpec, colliders: list[Collider], characters: in
             pos, q = (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)
         kind = {"BOX": mujoco.mjtGeom.mjGEOM_BOX, "SPHERE": mujoco.mjtGeom.mjGEOM_SPHERE,
                 "CAPSULE": mujoco.mjtGeom.mjGEOM_CAPSULE, "HULL": mujoco.mjtGeom.mjGEOM_MESH}[c.shape]
+        # Fixed geometry is as stiff as the step allows; a prop resting on a prop is not (a stack of
+        # boxes at one-substep stiffness launches itself), so props stay at two substeps.
+        solref = CONTACT_SOLREF if c.role != "DYNAMIC" else PROP_SOLREF
         geom = parent.add_geom(name="geom_" + c.name, type=kind, pos=pos, quat=q, contype=ct, conaffinity=ca,
-                               friction=[c.friction, 0.005, 0.0001], solref=CONTACT_SOLREF,
-                               solimp=CONTACT_SOLIMP, solmix=1000.0,
+                               friction=[c.friction, 0.005, 0.0001], solref=solref,
+                               solimp=CONTACT_SOLIMP, solmix=1000.0 if c.role != "DYNAMIC" else 1.0,
                                rgba=[0.7, 0.6, 0.45, 1] if c.role == "DYNAMIC" else [0.55, 0.55, 0.6, 1])
         if c.shape == "HULL":
             mesh = spec.add_mesh(name="mesh_" + c.name)
@@ -135,7 +139,8 @@ class Movers:
         self.world = world
         self.dt = dt
         self.names = [c.name for c in world.movers]
-        self.poses = {n: np.zeros((steps + 1, 7)) for n in self.names}
+        self._ids = np.array([world.body_ids[n] for n in self.names], dtype=int)
+        self._all = np.zeros((steps + 1, len(self.names), 7))
         self.paths = {}
         for c in world.movers:
             if c.role != "KINEMATIC":
@@ -161,10 +166,14 @@ class Movers:
             data.qvel[v + 3:v + 6] = ang[k]
 
     def record(self, data: mujoco.MjData, k: int) -> None:
-        for name in self.names:
-            b = self.world.body_ids[name]
-            self.poses[name][k, :3] = data.xpos[b]
-            self.poses[name][k, 3:] = data.xquat[b]
+        if len(self._ids):
+            self._all[k, :, :3] = data.xpos[self._ids]
+            self._all[k, :, 3:] = data.xquat[self._ids]
+
+    @property
+    def poses(self) -> dict[str, np.ndarray]:
+        """(K+1, 7) recorded world pose per mover (views into one array)."""
+        return {n: self._all[:, i] for i, n in enumerate(self.names)}
 
 
 def _continuous(q: np.ndarray) -> np.ndarray:
