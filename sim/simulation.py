@@ -178,6 +178,9 @@ class Simulation:
         self._strength_changed = np.ones(K + 1, dtype=bool)
         self._strength_changed[1:] = np.any(self._s_joint[1:] != self._s_joint[:-1], axis=1)
         self._gains_dirty = True
+        self._kcache = None
+        self._mj_dirty = True
+        self._clamped_last = False
         self._hit_bodies: list[int] = []
         own_bodies = set(int(b) for b in humanoid.body_ids)
         self._own_geom = np.array([int(b) in own_bodies for b in self.model.geom_bodyid], dtype=bool)
@@ -330,10 +333,18 @@ class Simulation:
             w_m = t.joint_angvel[k] + de_m[:nj]
         err = self._joint_error(q_m)
         inertia = self.servo.inertia[:nj] if g.adaptive else g.inertia
-        wj = omega[:nj]
-        kp = s_joint * inertia * wj * wj
-        kv_track = s_joint * 2.0 * g.zeta * inertia * wj
-        kv = np.maximum(kv_track, g.kv_floor)
+        # Gains change only with strength, recovery, adaptation or a yielding limb: reuse them otherwise.
+        yielding = self._joint_yield.min() < 1.0 - 1e-6
+        if (phase > 0.0 or yielding or self._was_yielding or self._gains_dirty or self._strength_changed[k]
+                or self._kcache is None):
+            wj = omega[:nj]
+            kp = s_joint * inertia * wj * wj
+            kv_track = s_joint * 2.0 * g.zeta * inertia * wj
+            self._kcache = kp, kv_track, np.maximum(kv_track, g.kv_floor)
+            self._mj_dirty = True
+            self._gains_dirty = False
+        kp, kv_track, kv = self._kcache
+        self._was_yielding = yielding
         # tau = kp err + kv (w_m - w) + ff, with -kv w left to MuJoCo's implicit joint damping; the
         # passive floor of the damping pulls towards rest, not towards the model.
         ff = kv_track[:, None] * w_m
@@ -361,13 +372,12 @@ class Simulation:
             kv = np.maximum(kv * c, g.kv_floor)
         else:
             target = q_m
-        # MuJoCo's coefficients change only with strength, recovery, adaptation or a saturated joint.
-        yielding = self._joint_yield.min() < 1.0 - 1e-6
-        key = (k if (phase > 0.0 or over.any() or self._gains_dirty or yielding or self._was_yielding) else None)
-        self._was_yielding = yielding
-        if key is not None or self._strength_changed[k]:
+        # MuJoCo's coefficients: rewritten when the gains changed or a saturated joint scaled its damping.
+        clamped = bool(over.any())
+        if self._mj_dirty or clamped or self._clamped_last:
             self._set_joint_gains(kp, kv)
-            self._gains_dirty = over.any()
+            self._mj_dirty = False
+        self._clamped_last = clamped
         self._set_joint_spring(target)
         self._set_joint_force(ff)
 
