@@ -411,7 +411,9 @@ def render_contact_sheet(scene, obj, filepath: str, frames: int = 8, resolution:
                 pass
         if not had_render_result and "Render Result" in bpy.data.images:
             try:
-                bpy.data.images.remove(bpy.data.images["Render Result"])
+                img = bpy.data.images["Render Result"]
+                img.user_clear()  # Blender 3.x gives the render result a user; removing it would complain
+                bpy.data.images.remove(img)
             except (ReferenceError, RuntimeError):
                 pass
         tmpdir.cleanup()
