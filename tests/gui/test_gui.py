@@ -302,6 +302,7 @@ def test_02_simulate_reports_progress_and_escape_changes_nothing(gui):
     assert not status["track"] and not status["has_result"]
     assert gui.call("census") == before
     print(f"cancelled at {max(status['progress'])} % after {status['n_progress']} progress updates")
+    time.sleep(1.5)
     gui.screenshot("03_cancelled")
 
 
@@ -336,9 +337,17 @@ def test_04_undo_and_redo_round_trip(gui):
     at = _centre(gui.layout["viewport"])
     gui.key("ctrl+z", at)
     gui.wait_for("Ctrl+Z to undo the bake", lambda: gui.call("census") == gui.before, timeout=15)
+    # The viewport redraws without the ghost (there is no bake to compare with any more).
+    gui.call("reset_probe")
+    gui.wait_for("a redraw without the ghost",
+                 lambda: (p := gui.call("probe"))["overlay"].get("objects") == {} and p["draws"], timeout=15)
+    time.sleep(1.0)  # software OpenGL: let the whole window finish drawing
     gui.screenshot("05_undo")
     gui.key("ctrl+shift+z", at)
     gui.wait_for("Ctrl+Shift+Z to redo the bake", lambda: gui.call("census") == gui.after, timeout=15)
+    gui.call("reset_probe")
+    gui.wait_for("the ghost to come back", lambda: gui.call("probe")["overlay"].get("objects"), timeout=15)
+    time.sleep(1.0)
     gui.screenshot("06_redo")
 
 
