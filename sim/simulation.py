@@ -428,16 +428,20 @@ class Simulation:
             self._act_bias_p[:] = -act_kp
             self._act_bias_v[:3], self._act_bias_v[3:] = -kv[0], -kv[1]
             self._root_lead = (kv[0] / kp[0] if kp[0] > 0 else 0.0, kv[1] / kp[1] if kp[1] > 0 else 0.0)
+            self._lead6 = np.repeat(self._root_lead, 3)
             self._root_key = key
         # Lead: ctrl = (kv/kp) v_target turns kp (ctrl - x) - kv x' into kp (-x) + kv (v_target - x').
         v_lin = t.root_vel_world[k] + der[0]
         w_rot = t.root_vel_local[k, 3:] + der[1]
-        mujoco.mju_negQuat(self._q_conj, q_target)
-        mujoco.mju_rotVecQuat(self._v_local, v_lin, self._q_conj)
-        ctrl = self._ctrl
-        ctrl[:3] = self._v_local * self._root_lead[0]
-        ctrl[3:] = w_rot * self._root_lead[1]
-        d.ctrl[h.root_actuators] = ctrl
+        if self._recover_from is None and self._model_zero:
+            d.ctrl[self._acts] = t.root_vel_local[k] * self._lead6  # the capture's velocity, in its frame
+        else:
+            mujoco.mju_negQuat(self._q_conj, q_target)
+            mujoco.mju_rotVecQuat(self._v_local, v_lin, self._q_conj)
+            ctrl = self._ctrl
+            ctrl[:3] = self._v_local * self._root_lead[0]
+            ctrl[3:] = w_rot * self._root_lead[1]
+            d.ctrl[self._acts] = ctrl
         e = self._root_err
         if strength > 0.0:
             rd = self._rd
@@ -498,6 +502,11 @@ class Simulation:
         return self._support_gap is None or self._support_gap >= SUPPORT_GAP
 
     def _update_yield(self) -> None:
+        if not self._in_scene:
+            return
+        self._update_yield_in_scene()
+
+    def _update_yield_in_scene(self) -> None:
         """Let go of the root when the figure is blocked: a wall or a car beats the virtual actuator.
 
         A hard contact with anything but the floor (or the figure itself) drops
@@ -620,6 +629,7 @@ class Simulation:
         a0 = int(h.root_actuators[0])
         if not np.array_equal(h.root_actuators, a0 + np.arange(6)):
             raise AssertionError("root actuators must be consecutive")
+        self._acts = slice(a0, a0 + 6)
         self._act_kp = m.actuator_gainprm[a0:a0 + 6, 0]
         self._act_bias_p = m.actuator_biasprm[a0:a0 + 6, 1]
         self._act_bias_v = m.actuator_biasprm[a0:a0 + 6, 2]
