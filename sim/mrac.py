@@ -91,6 +91,8 @@ class AdaptiveServo:
         self.load = np.zeros((len(self.nominal), dofs))
         self.limits = np.asarray(limits, dtype=float)
         self._low, self._high = INERTIA_BOUNDS[0] * self.nominal, INERTIA_BOUNDS[1] * self.nominal
+        # gamma = ADAPT_RATE I0 / (w^2 e_ref^2): at an error of REFERENCE_ERROR the estimate moves ADAPT_RATE*w relative.
+        self._gain = (ADAPT_RATE / REFERENCE_ERROR ** 2) * self.nominal
         self._load_cap = 0.5 * self.limits[:, None]
 
     def gains(self, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -101,20 +103,27 @@ class AdaptiveServo:
         w = omega[:, None]
         return extra_acc + 2.0 * w * de + w * w * e
 
-    def update(self, omega: np.ndarray, e: np.ndarray, de: np.ndarray, v: np.ndarray, dt: float,
-               active: np.ndarray) -> None:
-        """One Euler step of the adaptation laws; rows where ``active`` is False hold still."""
-        s = de + omega[:, None] * e
-        size = np.sqrt(np.einsum("ij,ij->i", s, s)) / omega
+    def update(self, omega: np.ndarray, e: np.ndarray, de: np.ndarray, v: np.ndarray | None, dt: float,
+               active: np.ndarray, extra_acc: np.ndarray | None = None) -> None:
+        """One Euler step of the adaptation laws; rows where ``active`` is False hold still.
+
+        ``v`` may be None, with ``extra_acc`` given instead: it is then formed here.
+        """
+        w = omega[:, None]
+        s = de + w * e
+        if v is None:
+            v = extra_acc + w * (de + s)  # = extra + 2 w de + w^2 e
+        w2 = omega * omega
+        size2 = np.einsum("ij,ij->i", s, s) / w2
+        size = np.sqrt(size2)
         # Dead zone (tracking noise and unmodelled coupling must not pump the gains), then the
         # normalised gradient (a big transient adapts no faster than REFERENCE_ERROR does).
-        keep = np.maximum(size - DEAD_ZONE, 0.0) / (np.maximum(size, 1e-12) * (1.0 + (size / REFERENCE_ERROR) ** 2))
+        keep = np.maximum(size - DEAD_ZONE, 0.0) / (np.maximum(size, 1e-12) * (1.0 + size2 / REFERENCE_ERROR ** 2))
         keep *= active
-        gain = (ADAPT_RATE / REFERENCE_ERROR ** 2) * self.nominal / (omega * omega)
-        step = gain * np.einsum("ij,ij->i", v, s) * keep - LEAKAGE * active * (self.inertia - self.nominal)
+        step = self._gain * np.einsum("ij,ij->i", v, s) * keep / w2 - LEAKAGE * active * (self.inertia - self.nominal)
         self.inertia = np.clip(self.inertia + dt * step, self._low, self._high)
         if LOAD_RATE:
             # gamma_d: at that error, d^ builds up the PD torque I0 w^2 e within about 1 / (ADAPT_RATE w).
-            gamma_d = (LOAD_RATE * ADAPT_RATE * dt) * self.nominal * omega * omega * keep
+            gamma_d = (LOAD_RATE * ADAPT_RATE * dt) * self.nominal * w2 * keep
             self.load += gamma_d[:, None] * s - (LEAKAGE * dt) * active[:, None] * self.load
             np.clip(self.load, -self._load_cap, self._load_cap, out=self.load)

@@ -179,6 +179,7 @@ class Simulation:
         self._strength_changed[1:] = np.any(self._s_joint[1:] != self._s_joint[:-1], axis=1)
         self._gains_dirty = True
         self._kcache = None
+        self._e_all, self._de_all = np.zeros((nj + 2, 3)), np.zeros((nj + 2, 3))
         self._mj_dirty = True
         self._clamped_last = False
         self._hit_bodies: list[int] = []
@@ -391,10 +392,11 @@ class Simulation:
             if d.ncon:
                 touching = m.geom_bodyid[d.contact.geom.ravel()]
                 active[:nj] &= ~self._carries[touching].any(axis=0)
-            e_all = np.concatenate([err, root_e])
-            de_all = np.concatenate([w_m - w_now, root_de])
-            v = self.servo.drive(omega, e_all, de_all, dde_m)
-            self.servo.update(omega, e_all, de_all, v, ADAPT_EVERY * self.ref.dt, active)
+            e_all, de_all = self._e_all, self._de_all
+            e_all[:nj], e_all[nj:] = err, root_e
+            np.subtract(w_m, w_now, out=de_all[:nj])
+            de_all[nj:] = root_de
+            self.servo.update(omega, e_all, de_all, None, ADAPT_EVERY * self.ref.dt, active, dde_m)
             self._gains_dirty = True
             self._root_key = None
         # Apply this interval's hits, clear the last one's.
