@@ -524,21 +524,21 @@ class Simulation:
             mine = self._own_geom[geoms]
             other = ~mine[:, ::-1] & ~self._floor_geom[geoms][:, ::-1]
             rows = np.flatnonzero((mine & other).any(axis=1))
-            # Elliptic cones keep each contact's normal force in its first constraint row.
-            addr = d.contact.efc_address[rows]
-            normal = np.where(addr >= 0, np.abs(d.efc_force[np.maximum(addr, 0)]), 0.0)
-            for i, force in zip(rows, normal):
+            if len(rows):
+                # Elliptic cones keep each contact's normal force in its first constraint row.
+                addr = d.contact.efc_address[rows]
+                normal = np.where(addr >= 0, np.abs(d.efc_force[np.maximum(addr, 0)]), 0.0)
                 # Standing on a prop or a ledge is support, not a blow: skip upward-facing contacts
                 # under the figure (the frame's first row is the normal, from geom1 to geom2).
-                normal_z = d.contact.frame[i][2] * (1.0 if mine[i][1] else -1.0)
-                if normal_z > SUPPORT_NORMAL_Z:
-                    continue
-                hit = max(hit, force)
-                if force > self._limb_yield_force:
-                    # The limb that struck gives: every joint between it and the root.
-                    g = geoms[i][0] if mine[i][0] else geoms[i][1]
-                    chain = self._carries[self.model.geom_bodyid[g]]
-                    self._joint_yield[chain] = np.minimum(self._joint_yield[chain], YIELD_LIMB)
+                normal_z = d.contact.frame[rows, 2] * np.where(mine[rows, 1], 1.0, -1.0)
+                blow = normal_z <= SUPPORT_NORMAL_Z
+                if blow.any():
+                    hit = float(normal[blow].max())
+                    for i in rows[blow & (normal > self._limb_yield_force)]:
+                        # The limb that struck gives: every joint between it and the root.
+                        g = geoms[i][0] if mine[i][0] else geoms[i][1]
+                        chain = self._carries[self.model.geom_bodyid[g]]
+                        self._joint_yield[chain] = np.minimum(self._joint_yield[chain], YIELD_LIMB)
         # Losing the ground the capture stands on (walking off a ledge) also lets go: a puppet held up
         # in the air is not a stunt.
         k = min(self.k, self.ref.steps)
