@@ -25,6 +25,8 @@ SHAPES = (
     ('SPHERE', "Sphere", "A sphere around the bounding box's centre, radius its largest half extent"),
     ('CAPSULE', "Capsule", "A capsule along the object's local Z, radius the larger of the X/Y half extents"),
     ('HULL', "Convex Hull", "The convex hull of the evaluated mesh's vertices"),
+    ('TERRAIN', "Terrain", "Static only: the mesh surface itself, concave allowed (each face becomes a thin "
+                           "convex slab under it), for uneven ground, pits and ramps"),
 )
 GROUNDS = (
     ('CAPTURE', "Capture Floor", "A ground plane where the first figure's capture stands (its lowest foot "

@@ -87,6 +87,8 @@ def fit_object(obj, depsgraph, path_frames: np.ndarray | None = None,
     centre = 0.5 * (lo + hi)
     half = 0.5 * (hi - lo) * scale
     shape = 'BOX' if props.shape == 'AUTO' else props.shape
+    if shape == 'TERRAIN':
+        return terrain_fits(obj, depsgraph, m)
     flat = [("XYZ"[i]) for i in range(3) if half[i] < MIN_SIZE]
     if shape in ('BOX', 'HULL') and flat:
         raise InvalidSetting(f"collider '{name}' is flat along its local {'/'.join(flat)} (size "
@@ -132,6 +134,52 @@ def fit_object(obj, depsgraph, path_frames: np.ndarray | None = None,
     return Fit(name, role, collider, body_to_object)
 
 
+TERRAIN_SLAB = 0.05       # m: how deep each terrain face's convex slab reaches under the surface
+TERRAIN_MAX_FACES = 4000  # triangles; beyond this the contact search would dominate the run
+
+
+def terrain_fits(obj, depsgraph, m: np.ndarray) -> list[Fit]:
+    """A static mesh surface as one thin convex slab per triangle: MuJoCo collides convex shapes only,
+    so a concave terrain (a pit, a ramp, stairs) is kept as its faces."""
+    props = obj.stunt_double_collider
+    if props.role != 'STATIC':
+        raise InvalidSetting(f"'{obj.name}' uses the Terrain shape, which is for Static colliders only; set its "
+                             "role to Static or pick another shape")
+    mesh = obj.evaluated_get(depsgraph).to_mesh()
+    try:
+        mesh.calc_loop_triangles()
+        n = len(mesh.loop_triangles)
+        if n == 0:
+            raise InvalidSetting(f"terrain '{obj.name}' has no faces")
+        if n > TERRAIN_MAX_FACES:
+            raise InvalidSetting(f"terrain '{obj.name}' has {n} triangles, more than {TERRAIN_MAX_FACES}: decimate "
+                                 "it (Decimate modifier) for the simulation")
+        co = np.empty(len(mesh.vertices) * 3)
+        mesh.vertices.foreach_get("co", co)
+        tri = np.empty(n * 3, dtype=np.int64)
+        mesh.loop_triangles.foreach_get("vertices", tri)
+    finally:
+        obj.evaluated_get(depsgraph).to_mesh_clear()
+    world = co.reshape(-1, 3) @ m[:3, :3].T + m[:3, 3]
+    corners = world[tri.reshape(-1, 3)]                       # (n, 3, 3)
+    normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    area = np.linalg.norm(normal, axis=1)
+    keep = area > 1e-10
+    normal = normal[keep] / area[keep, None]
+    normal *= np.where(normal[:, 2:] < 0, -1.0, 1.0)          # the slab goes under the walkable side
+    corners = corners[keep]
+    fits = []
+    for i, (c, nrm) in enumerate(zip(corners, normal)):
+        verts = np.concatenate([c, c - TERRAIN_SLAB * nrm])
+        centre = verts.mean(axis=0)
+        collider = Collider(name=f"{obj.name}.face{i}", role='STATIC', shape='HULL', size=(0.1, 0.1, 0.1),
+                            position=tuple(float(v) for v in centre), quaternion=(1.0, 0.0, 0.0, 0.0),
+                            vertices=verts - centre, friction=float(props.friction))
+        collider.check()
+        fits.append(Fit(collider.name, 'STATIC', collider, np.eye(4)))
+    return fits
+
+
 def scene_fits(scene, frame_start: int, frame_end: int) -> list[Fit]:
     """Every collider of the scene at ``frame_start`` (kinematic paths over the range).
 
@@ -163,7 +211,8 @@ def scene_fits(scene, frame_start: int, frame_end: int) -> list[Fit]:
         fits = []
         for obj in objects:
             try:
-                fits.append(fit_object(obj, depsgraph, frames, paths.get(obj.name)))
+                fit = fit_object(obj, depsgraph, frames, paths.get(obj.name))
+                fits.extend(fit if isinstance(fit, list) else [fit])
             except InvalidSetting as ex:
                 if str(ex) == "mirrored":
                     raise InvalidSetting(f"collider '{obj.name}' is mirrored (negative scale): apply the scale "
