@@ -45,7 +45,7 @@ _OVERRIDES = {
 _SETTING_FIELDS = ("body_mass", "joint_stiffness", "joint_damping", "root_stiffness", "root_damping",
                    "use_root_actuator", "joint_strength", "friction", "blend_in", "blend_out",
                    "gain_mode", "settling_time", "root_settling_time", "root_strength", "recover_frames",
-                   "part_strength", "part_settling_time", "bone_parts")
+                   "part_strength", "part_settling_time", "bone_parts", "impact_scale", "limb_collisions")
 GAIN_MODES = ("ADAPTIVE", "MANUAL")
 
 

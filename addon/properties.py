@@ -231,6 +231,15 @@ class StuntDoubleSettings(bpy.types.PropertyGroup):
         description="Sliding friction coefficient between the feet and the floor",
         default=1.0, min=0.0, max=5.0, soft_max=2.0, precision=2,
     )
+    limb_collisions: EnumProperty(
+        name="Limb Collisions",
+        description="A figure never collides with itself unless asked: legs crossing, or also forearms and "
+                    "hands against the body",
+        items=(('NONE', "None", "No self-collision"),
+               ('LEGS', "Legs", "Shins and feet of the two legs collide"),
+               ('LIMBS', "Limbs", "Legs, and forearms and hands against the trunk, the legs and each other")),
+        default='NONE', options=_STATIC,
+    )
 
     # Blending onto the NLA ------------------------------------------------------------------
     blend_in: FloatProperty(

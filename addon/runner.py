@@ -38,6 +38,7 @@ def settings_from_props(props) -> SimSettings:
         root_stiffness=props.root_stiffness, root_damping=props.root_damping,
         use_root_actuator=props.use_root_actuator, joint_strength=props.joint_strength,
         friction=props.friction, blend_in=props.blend_in, blend_out=props.blend_out,
+        limb_collisions=props.limb_collisions,
         gain_mode=props.gain_mode, settling_time=props.settling_time,
         root_settling_time=props.root_settling_time, root_strength=props.root_strength,
         recover_frames=props.recover_frames, part_strength=tuple(props.part_strength),

@@ -120,6 +120,7 @@ def _draw_main(layout, context) -> None:
         body = box if props.show_advanced else None
     if body is not None:
         body.prop(props, "friction")
+        body.prop(props, "limb_collisions")
 
     layout.separator()
     col = layout.column()

@@ -80,6 +80,7 @@ class CharacterModelInput:
     body_mass: float = 70.0
     friction: float = 1.0
     part_overrides: dict | None = None
+    limb_collisions: str = "NONE"   # self-collision pairs: NONE, LEGS or LIMBS
 
 
 # Collision bits: bit 0 static world (floor, walls, kinematic movers), bit 1 dynamic props,
@@ -117,10 +118,10 @@ def new_spec(control_dt: float, substeps: int) -> mujoco.MjSpec:
 def build_humanoid(skeleton: Skeleton, world_rot: np.ndarray, world_heads: np.ndarray,
                    joint_quats: np.ndarray, root_qpos: np.ndarray, *, body_mass: float = 70.0,
                    control_dt: float = 0.01, substeps: int = 4, friction: float = 1.0,
-                   part_overrides: dict[str, str] | None = None) -> Humanoid:
+                   part_overrides: dict[str, str] | None = None, limb_collisions: str = "NONE") -> Humanoid:
     """One figure on its capture's floor (see ``build_scene`` for several, with props)."""
     inp = CharacterModelInput(skeleton, world_rot, world_heads, joint_quats, root_qpos, body_mass, friction,
-                              part_overrides)
+                              part_overrides, limb_collisions)
     return build_scene([inp], control_dt=control_dt, substeps=substeps)[0][0]
 
 
@@ -255,7 +256,47 @@ def _add_character(spec: mujoco.MjSpec, inp: CharacterModelInput, prefix: str, b
         limit = (ROOT_FORCE_G * 9.81 * body_mass) if axis < 3 else (ROOT_TORQUE * mass_scale)
         act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
         act.forcerange = [-limit, limit]
+    _add_limb_pairs(spec, skeleton, parts, prefix, geoms_per_bone, inp.limb_collisions, friction)
     return _Pending(inp, prefix, parts, groups, center, joint_quats, torque_limits, foot_geom_names, height)
+
+
+LIMB_COLLISIONS = ("NONE", "LEGS", "LIMBS")
+_LOWER_LEG = ("shin", "foot", "toe")
+_FOREARM = ("forearm", "hand")
+_TRUNK_AND_LEGS = ("spine", "chest", "thigh", "shin")
+
+
+def _add_limb_pairs(spec: mujoco.MjSpec, skeleton: Skeleton, parts: list[BonePart], prefix: str,
+                    geoms_per_bone: list, mode: str, friction: float) -> None:
+    """A figure never collides with itself, except these opt-in pairs (legs crossing, hands on the body).
+
+    Bones next to each other in the tree overlap at their joint by design, so the pairs are chosen
+    between segments that only meet when the pose makes them.
+    """
+    if mode not in LIMB_COLLISIONS:
+        raise InvalidSetting.choice("limb_collisions", mode, LIMB_COLLISIONS)
+    if mode == "NONE":
+        return
+
+    def geoms(pred) -> list[str]:
+        return [f"{_body_name(prefix + skeleton.names[i])}_geom{k}"
+                for i, part in enumerate(parts) if pred(part) for k in range(len(geoms_per_bone[i]))]
+    pairs = []
+    left = geoms(lambda p: p.segment in _LOWER_LEG and p.side == "L")
+    right = geoms(lambda p: p.segment in _LOWER_LEG and p.side == "R")
+    pairs += [(a, b) for a in left for b in right]
+    if mode == "LIMBS":
+        for side in ("L", "R"):
+            hands = geoms(lambda p, side=side: p.segment in _FOREARM and p.side == side)
+            body = geoms(lambda p: p.segment in _TRUNK_AND_LEGS)
+            pairs += [(a, b) for a in hands for b in body]
+        pairs += [(a, b) for a in geoms(lambda p: p.segment in _FOREARM and p.side == "L")
+                  for b in geoms(lambda p: p.segment in _FOREARM and p.side == "R")]
+    for a, b in pairs:
+        pair = spec.add_pair(geomname1=a, geomname2=b)
+        pair.condim = 3
+        pair.friction = [friction, friction, 0.005, 0.0001, 0.0001]
+        pair.solref = CONTACT_SOLREF
 
 
 def _resolve(model: mujoco.MjModel, spec: mujoco.MjSpec, p: _Pending, floor_z: float, substeps: int,

@@ -37,7 +37,7 @@ def prepare(skeleton: Skeleton, frames: np.ndarray, fps: float, world_rot: np.nd
                               np.concatenate([reference.root_pos, reference.root_quat], axis=1),
                               body_mass=settings.body_mass, control_dt=settings.control_dt,
                               substeps=settings.substeps, friction=settings.friction,
-                              part_overrides=dict(settings.part_overrides))
+                              part_overrides=dict(settings.part_overrides), limb_collisions=settings.limb_collisions)
     return Simulation(humanoid, reference.with_joint_zero(humanoid.joint_zero), settings, schedule, tuple(impulses))
 
 
@@ -88,7 +88,7 @@ def prepare_scene(characters: list[CharacterInput], frame_start: float, frame_en
         inputs.append(CharacterModelInput(ch.skeleton, ref.world_rot, ref.world_heads, ref.joint_quats,
                                           np.concatenate([ref.root_pos, ref.root_quat], axis=1),
                                           ch.settings.body_mass, ch.settings.friction,
-                                          dict(ch.settings.part_overrides)))
+                                          dict(ch.settings.part_overrides), ch.settings.limb_collisions))
     humanoids, world = build_scene(inputs, colliders, control_dt=first.control_dt, substeps=first.substeps,
                                    ground=ground)
     data = mujoco.MjData(humanoids[0].model)

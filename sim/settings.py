@@ -28,6 +28,7 @@ class SimSettings:
     recover_frames: float = 10.0      # frames before the end where the figure returns to the capture
     part_overrides: tuple = ()        # ((bone, group), ...): the user's body-part assignments
     impact_scale: float = 1.0         # multiplies the impulses this figure receives
+    limb_collisions: str = "NONE"     # opt-in self-collision: "LEGS" (shins and feet) or "LIMBS" (+ forearms, hands)
     use_root_actuator: bool = True
     joint_strength: float = 1.0       # 0 = limp ragdoll; also scales the root actuator
     feedforward: bool = True          # inverse dynamics of the capture on the joints
@@ -47,6 +48,8 @@ class SimSettings:
     GAIN_MODES = ("ADAPTIVE", "MANUAL")
 
     def __post_init__(self) -> None:
+        if self.limb_collisions not in ("NONE", "LEGS", "LIMBS"):
+            raise InvalidSetting.choice("limb_collisions", self.limb_collisions, ("NONE", "LEGS", "LIMBS"))
         if self.gain_mode not in self.GAIN_MODES:
             raise InvalidSetting.choice("gain_mode", self.gain_mode, self.GAIN_MODES)
         for name in ("part_strength", "part_settling_time"):

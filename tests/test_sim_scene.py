@@ -162,3 +162,20 @@ def test_two_figures_collide_but_not_with_themselves():
     print(f"walker meets a standing figure: {cross} contact-steps between them, {self_contacts} self-contacts; "
           f"the standing one is pushed {np.linalg.norm(stood[-1] - stood[0]):.2f} m")
     assert self_contacts == 0 and cross > 0
+
+
+def test_opt_in_limb_collisions():
+    """Off by default; LEGS adds shin/foot pairs between the legs, LIMBS also hands against the body."""
+    cap = clip_capture("walk", "unity", duration=1.0)
+    counts = {}
+    for mode in ("NONE", "LEGS", "LIMBS"):
+        s = pipeline.prepare(*cap.args(), sim.SimSettings(limb_collisions=mode))
+        counts[mode] = s.model.npair
+    print(f"explicit self-collision pairs: {counts}")
+    assert counts["NONE"] == 0 < counts["LEGS"] < counts["LIMBS"]
+    with pytest.raises(sim.InvalidSetting) as info:
+        sim.SimSettings(limb_collisions="ARMS")
+    assert "LIMBS" in str(info.value)
+    # Crossing legs now meet: a walk whose feet pass close sees leg-leg contacts, and still tracks.
+    run = pipeline.simulate(*clip_capture("walk", "unity", duration=3.0).args(), sim.SimSettings(limb_collisions="LIMBS"))
+    assert run.report.mean_error < 0.01
