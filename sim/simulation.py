@@ -189,6 +189,7 @@ class Simulation:
         if humanoid.floor_geom >= 0:
             self._floor_geom[humanoid.floor_geom] = True
         self._force6 = np.zeros(6)
+        self._geom_class = np.where(self._own_geom, 1, np.where(self._floor_geom, 2, 0)).astype(np.int8)
         # Alone on the capture's floor there is nothing to hit or fall off: skip the checks.
         self._in_scene = bool((~self._own_geom & ~self._floor_geom).any())
         self._yield = 1.0
@@ -208,6 +209,7 @@ class Simulation:
         self._q_target, self._q_conj = np.zeros(4), np.zeros(4)
         self._v_local, self._ctrl, self._root_err = np.zeros(3), np.zeros(6), np.zeros((2, 3))
         self._root_derr = np.zeros((2, 3))
+        self._lead6 = np.zeros(6)
         self._root_key = None
         self._rd = int(humanoid.root_dofs[0])  # this figure's free joint: six consecutive dofs
         self._bind_views()
@@ -330,7 +332,7 @@ class Simulation:
         if self._recover_from is None and self._model_zero:
             q_m, w_m = t.joint_quats[k], t.joint_angvel[k]
         else:
-            q_m = quat.mul(t.joint_quats[k], quat.exp(e_m[:nj]))
+            q_m = self._rotate_targets(t.joint_quats[k], e_m[:nj])
             w_m = t.joint_angvel[k] + de_m[:nj]
         err = self._joint_error(q_m)
         inertia = self.servo.inertia[:nj] if g.adaptive else g.inertia
@@ -430,7 +432,7 @@ class Simulation:
             self._act_bias_p[:] = -act_kp
             self._act_bias_v[:3], self._act_bias_v[3:] = -kv[0], -kv[1]
             self._root_lead = (kv[0] / kp[0] if kp[0] > 0 else 0.0, kv[1] / kp[1] if kp[1] > 0 else 0.0)
-            self._lead6 = np.repeat(self._root_lead, 3)
+            self._lead6[:3], self._lead6[3:] = self._root_lead
             self._root_key = key
         # Lead: ctrl = (kv/kp) v_target turns kp (ctrl - x) - kv x' into kp (-x) + kv (v_target - x').
         v_lin = t.root_vel_world[k] + der[0]
@@ -521,9 +523,9 @@ class Simulation:
         self._joint_yield = 1.0 - (1.0 - self._joint_yield) * self._joint_yield_decay
         if d.ncon and self._in_scene and self.k % HIT_EVERY == 0:
             geoms = d.contact.geom[: d.ncon]
-            mine = self._own_geom[geoms]
-            other = ~mine[:, ::-1] & ~self._floor_geom[geoms][:, ::-1]
-            rows = np.flatnonzero((mine & other).any(axis=1))
+            cls = self._geom_class[geoms]  # 1 this figure, 2 the floor, 0 anything else
+            mine = cls == 1
+            rows = np.flatnonzero(((cls[:, 0] == 1) & (cls[:, 1] == 0)) | ((cls[:, 1] == 1) & (cls[:, 0] == 0)))
             if len(rows):
                 # Elliptic cones keep each contact's normal force in its first constraint row.
                 addr = d.contact.efc_address[rows]
@@ -578,6 +580,17 @@ class Simulation:
                 self._anchor = self.eps[len(self.gains.inertia)].copy()
                 self._anchor[2] = self.eps[len(self.gains.inertia)][2]
 
+    def _rotate_targets(self, q: np.ndarray, rotvec: np.ndarray) -> np.ndarray:
+        """q (x) exp(rotvec) for every ball joint, in one C call (mj_integratePos with unit time)."""
+        if self._joint_slices is None:
+            return quat.mul(q, quat.exp(rotvec))
+        (q0, q1), (v0, v1) = self._joint_slices
+        buf_q, buf_v = self._int_qpos, self._int_qvel
+        buf_q[q0:q1] = q.ravel()
+        buf_v[v0:v1] = rotvec.ravel()
+        mujoco.mj_integratePos(self.model, buf_q, buf_v, 1.0)
+        return buf_q[q0:q1].reshape(-1, 4).copy()
+
     def _bind_views(self) -> None:
         """Array views into MuJoCo's memory; ball joints laid out in bone order avoid fancy indexing."""
         m, d, h = self.model, self.data, self.h
@@ -590,8 +603,12 @@ class Simulation:
         contiguous = nj > 0 and (np.array_equal(h.joint_qpos.ravel(), h.joint_qpos[0, 0] + np.arange(4 * nj))
                                  and np.array_equal(jdofs, jdofs[0] + np.arange(3 * nj))
                                  and np.array_equal(h.joint_ids, h.joint_ids[0] + np.arange(nj)))
+        self._joint_slices = None
         if contiguous:
             q0, v0, j0 = int(h.joint_qpos[0, 0]), int(jdofs[0]), int(h.joint_ids[0])
+            self._joint_slices = (q0, q0 + 4 * nj), (v0, v0 + 3 * nj)
+            # Scratch state for mj_integratePos: a valid qpos everywhere, zero velocity but our joints'.
+            self._int_qpos, self._int_qvel = m.qpos0.copy(), np.zeros(m.nv)
             qv = d.qpos[q0:q0 + 4 * nj].reshape(nj, 4)
             vv = d.qvel[v0:v0 + 3 * nj].reshape(nj, 3)
             sv = m.qpos_spring[q0:q0 + 4 * nj].reshape(nj, 4)
