@@ -31,7 +31,7 @@ import numpy as np
 from ..sim import SimSettings, pipeline, quat
 from ..sim.errors import InvalidSetting, StuntDoubleError
 from ..sim.schedule import Impulse
-from . import action_io, bake, rig, runner, scene_colliders
+from . import action_io, bake, runner, scene_colliders
 from .rotations import EULER_ORDERS, euler_compatible, matrix_to_euler, quat_compatible, quat_to_axis_angle
 
 PROP_GROUP = "Object Transforms"

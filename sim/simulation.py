@@ -312,7 +312,7 @@ class Simulation:
     # -- control -----------------------------------------------------------
     def _set_targets(self, k: int) -> None:
         """Drive toward interval k's targets (step k to k+1), held over its substeps."""
-        m, d, h, t, g, sch = self.model, self.data, self.h, self.targets, self.gains, self.schedule
+        m, d, h, t, g = self.model, self.data, self.h, self.targets, self.gains
         nj = len(g.inertia)
         phase = self._recover_phase(k)
         if phase > 0.0 and self._recover_from is None:
@@ -558,7 +558,7 @@ class Simulation:
         self._update_yield()
         if self._recover_from is not None:
             return
-        g, sch = self.gains, self.schedule
+        g = self.gains
         if not self._model_zero:
             self.eps, self.deps = mrac.propagate(self.eps, self.deps, g.omega_all, self.ref.dt)
             if not (self.eps.any() or self.deps.any()):

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import bpy
-import numpy as np
 import pytest
 import synth_bvh
 from blend_helpers import bone_heads, clip_range, import_bvh

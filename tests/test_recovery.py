@@ -8,7 +8,6 @@ import bpy
 import numpy as np
 import pytest
 from blend_helpers import bone_heads, clip_range, import_bvh
-from blend_helpers import DATA
 
 
 @pytest.mark.parametrize("clip", ["bandai_namco_dataset1/dataset-1_walk_normal_001.bvh",

@@ -127,7 +127,7 @@ def bench_scene(bpy, mod, work: Path, seconds: float = 10.0, boxes: int = 20) ->
           f"{sim.ref.steps} control steps x {sub} substeps, nbody {sim.model.nbody}")
     print(f"  real-time factor                {duration / min(sims):6.1f} x   (target >= 10 on one core)")
     print(f"  simulate / raw mj_step          {min(sims) / min(raws):6.2f}")
-    print(f"  seconds: " + ", ".join(f"{k} {v:.3f}" for k, v in job.timings.items()) + f", raw {min(raws):.3f}")
+    print("  seconds: " + ", ".join(f"{k} {v:.3f}" for k, v in job.timings.items()) + f", raw {min(raws):.3f}")
     print(f"  {summary.report}")
 
 

@@ -165,7 +165,6 @@ def scene_car(data: Path) -> Built:
 
 
 def _fcurves(obj):
-    import importlib
     for name, mod in list(sys.modules.items()):
         if name.endswith("stunt_double.addon.action_io"):
             return mod.iter_fcurves(obj.animation_data.action)
