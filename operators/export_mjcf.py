@@ -8,7 +8,7 @@ from bpy_extras.io_utils import ExportHelper
 
 from ..addon import runner
 from ..sim.errors import StuntDoubleError
-from .simulate import check_editable, poll_active_object
+from .simulate import check_editable, default_output_path, poll_active_object, resolve_output_path
 
 
 class STUNT_DOUBLE_OT_export_mjcf(bpy.types.Operator, ExportHelper):
@@ -35,9 +35,7 @@ armature, e.g. to inspect it in MuJoCo's viewer"""
         if bpy.app.background or context.window is None:
             return self.execute(context)
         if not self.filepath:
-            folder = os.path.dirname(bpy.data.filepath) if bpy.data.filepath else ""
-            name = bpy.path.clean_name(context.active_object.name) + "_humanoid" + self.filename_ext
-            self.filepath = os.path.join(folder, name) if folder else name
+            self.filepath = default_output_path(context, "_humanoid", self.filename_ext)
         return ExportHelper.invoke(self, context, event)
 
     def execute(self, context):
@@ -45,9 +43,7 @@ armature, e.g. to inspect it in MuJoCo's viewer"""
         if not self.filepath:
             self.report({'ERROR'}, "no file path given: choose where to write the MJCF file")
             return {'CANCELLED'}
-        path = bpy.path.abspath(self.filepath)
-        if not os.path.splitext(path)[1]:
-            path += self.filename_ext
+        path = resolve_output_path(self.filepath, self.filename_ext)
         folder = os.path.dirname(path) or "."
         if not os.path.isdir(folder):
             self.report({'ERROR'}, f"cannot write {path}: the folder {folder} does not exist")

@@ -1,6 +1,5 @@
 """Render Preview: a Workbench contact sheet of the capture against the simulation (``addon.preview``)."""
 
-import os
 
 import bpy
 from bpy.props import IntProperty, StringProperty
@@ -8,7 +7,7 @@ from bpy_extras.io_utils import ExportHelper
 
 from ..addon import preview
 from ..sim.errors import StuntDoubleError
-from .simulate import check_editable, poll_active_object
+from .simulate import check_editable, default_output_path, poll_active_object, resolve_output_path
 
 
 class STUNT_DOUBLE_OT_render_preview(bpy.types.Operator, ExportHelper):
@@ -46,9 +45,7 @@ capture (blue, left) beside the simulation (orange, right) in every cell. The sc
         if bpy.app.background or context.window is None:
             return self.execute(context)
         if not self.filepath:
-            folder = os.path.dirname(bpy.data.filepath) if bpy.data.filepath else ""
-            name = bpy.path.clean_name(context.active_object.name) + "_preview" + self.filename_ext
-            self.filepath = os.path.join(folder, name) if folder else name
+            self.filepath = default_output_path(context, "_preview", self.filename_ext)
         return ExportHelper.invoke(self, context, event)
 
     def execute(self, context):
@@ -56,9 +53,7 @@ capture (blue, left) beside the simulation (orange, right) in every cell. The sc
         if not self.filepath:
             self.report({'ERROR'}, "no file path given: choose where to write the preview")
             return {'CANCELLED'}
-        path = bpy.path.abspath(self.filepath)
-        if not os.path.splitext(path)[1]:
-            path += self.filename_ext
+        path = resolve_output_path(self.filepath, self.filename_ext)
         try:
             check_editable(obj)
             result = preview.render_contact_sheet(context.scene, obj, path, frames=self.frames,

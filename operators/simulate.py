@@ -50,6 +50,21 @@ def poll_active_object(cls, context) -> bool:
     return False
 
 
+def default_output_path(context, suffix: str, ext: str) -> str:
+    """``<object><suffix><ext>`` beside the saved .blend (or relative, if it was never saved)."""
+    import os
+    folder = os.path.dirname(bpy.data.filepath) if bpy.data.filepath else ""
+    name = bpy.path.clean_name(context.active_object.name) + suffix + ext
+    return os.path.join(folder, name) if folder else name
+
+
+def resolve_output_path(filepath: str, ext: str) -> str:
+    """Absolute path, with ``ext`` added when the user typed none."""
+    import os
+    path = bpy.path.abspath(filepath)
+    return path if os.path.splitext(path)[1] else path + ext
+
+
 def _console(message: str) -> None:
     # Progress lines only: the summary reaches the console through self.report (printed as
     # "Info: ..." in background mode), so printing it here too would duplicate it.
