@@ -53,7 +53,7 @@ def bench_clip(bpy, mod, label: str, bvh: Path, scale: float, seconds: float, fp
     for mode in ("MANUAL", "ADAPTIVE"):
         obj.stunt_double.gain_mode = mode
         settings = runner.settings_from_props(obj.stunt_double)
-        # Best of three for each side: a short run on a shared machine is noisy.
+        # Best of REPEATS for each side: a short run on a shared machine is noisy.
         sims, raws = [], []
         for _ in range(REPEATS):
             job = runner.SimulationJob(scene, obj, start, end, settings)
@@ -158,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-REPEATS = 3
+REPEATS = 5
 SCALES = {"bandai_namco_dataset1": 0.01, "cmu_cgspeed_motionbuilder": 0.056444, "cmu_cgspeed_3dsmax": 0.056444}
 GRID_JOINT_HZ = (4.0, 6.0, 8.0, 10.0, 13.0, 16.0)
 GRID_ROOT_HZ = (3.0, 5.0, 8.0)
