@@ -500,26 +500,39 @@ def _distribute_mass(parts: list[BonePart], geoms: list[list[_Shape]], body_mass
 
 def _floor_height(model: mujoco.MjModel, p: _Pending) -> float:
     """Lowest point of a figure's foot geometry over its captured motion."""
-    data = mujoco.MjData(model)
     names = p.inp.skeleton.names
     root = model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, p.prefix + "root")]
-    qadr = [model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, _body_name(p.prefix + nm))]
-            for nm in names[1:]]
+    qadr = np.array([model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, _body_name(p.prefix + nm))]
+                     for nm in names[1:]], dtype=int)
     geoms = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in p.foot_geoms]
     if not geoms:
         bodies = {mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, _body_name(p.prefix + nm)) for nm in names}
         geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] in bodies]
-    root_qpos, joint_quats = p.inp.root_qpos, p.joint_quats
-    lowest = np.inf
-    step = max(1, len(root_qpos) // 400)
-    for k in range(0, len(root_qpos), step):
-        data.qpos[root:root + 7] = root_qpos[k]
-        for j, a in enumerate(qadr):
-            data.qpos[a:a + 4] = joint_quats[k, j]
+    step = max(1, len(p.inp.root_qpos) // 400)
+    rows = trajectory_qpos(model, root + np.arange(7), qadr[:, None] + np.arange(4),
+                           p.inp.root_qpos[::step], p.joint_quats[::step])
+    return float(geom_bottoms_along(model, rows, geoms).min())
+
+
+def trajectory_qpos(model: mujoco.MjModel, root_qpos: np.ndarray, joint_qpos: np.ndarray,
+                    root: np.ndarray, joints: np.ndarray) -> np.ndarray:
+    """Full qpos rows (K, nq) of one figure's trajectory, the rest of the model at qpos0."""
+    rows = np.repeat(model.qpos0[None], len(root), axis=0)
+    rows[:, root_qpos] = root
+    rows[:, joint_qpos] = joints
+    return rows
+
+
+def geom_bottoms_along(model: mujoco.MjModel, qpos_rows: np.ndarray, geoms) -> np.ndarray:
+    """Lowest world z of ``geoms`` at every qpos row, (K, len(geoms))."""
+    data = mujoco.MjData(model)
+    geoms = np.asarray(geoms, dtype=int)
+    out = np.empty((len(qpos_rows), len(geoms)))
+    for k, q in enumerate(qpos_rows):
+        data.qpos[:] = q
         mujoco.mj_kinematics(model, data)
-        for g in geoms:
-            lowest = min(lowest, _geom_bottom(model, data, g))
-    return float(lowest)
+        out[k] = geom_bottoms(model, data, geoms)
+    return out
 
 
 def _geom_bottom(model: mujoco.MjModel, data: mujoco.MjData, g: int) -> float:

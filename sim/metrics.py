@@ -3,10 +3,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import mujoco
 import numpy as np
 
-from .humanoid import Humanoid, geom_bottoms
+from .humanoid import Humanoid, geom_bottoms_along
 from .reference import Reference
 from .simulation import SimResult
 
@@ -55,13 +54,10 @@ def tracking_report(humanoid: Humanoid, reference: Reference, result: SimResult,
         hit = np.abs(frames - f) <= GLITCH_MARGIN * reference.fps
         masked[np.ix_(hit, humanoid.skeleton.subtree(bone))] = 0.0
     clean = masked
-    data = mujoco.MjData(humanoid.model)
     sink = np.zeros(K + 1)
     if len(humanoid.foot_geoms):
-        for k in range(0, K + 1):
-            data.qpos[:] = result.qpos[k]
-            mujoco.mj_kinematics(humanoid.model, data)
-            sink[k] = humanoid.floor_height - geom_bottoms(humanoid.model, data, humanoid.foot_geoms).min()
+        sink = humanoid.floor_height - geom_bottoms_along(humanoid.model, result.qpos[: K + 1],
+                                                          humanoid.foot_geoms).min(axis=1)
     sink = np.maximum(sink, 0.0)
     all_frames = reference.frame_of_step(np.arange(K + 1))
     near_all = np.zeros(K + 1, dtype=bool)

@@ -98,11 +98,6 @@ class AdaptiveServo:
     def gains(self, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return self.inertia * omega * omega, 2.0 * self.inertia * omega
 
-    def drive(self, omega: np.ndarray, e: np.ndarray, de: np.ndarray, extra_acc: np.ndarray) -> np.ndarray:
-        """v of the law above, (n, dofs)."""
-        w = omega[:, None]
-        return extra_acc + 2.0 * w * de + w * w * e
-
     def update(self, omega: np.ndarray, e: np.ndarray, de: np.ndarray, v: np.ndarray | None, dt: float,
                active: np.ndarray, extra_acc: np.ndarray | None = None) -> None:
         """One Euler step of the adaptation laws; rows where ``active`` is False hold still.

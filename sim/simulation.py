@@ -38,7 +38,7 @@ from . import mrac, quat
 from .anthropometry import ROOT_FORCE_G, ROOT_TORQUE
 from .body_parts import GROUPS
 from .errors import InvalidSetting, SimulationCancelled, SimulationDiverged
-from .humanoid import Humanoid, geom_bottoms
+from .humanoid import Humanoid, geom_bottoms, geom_bottoms_along, trajectory_qpos
 from .reference import Reference
 from .schedule import Impulse, StrengthSchedule
 from .settings import SimSettings
@@ -198,7 +198,8 @@ class Simulation:
         self._knocked = False  # a knock displaced the figure: it carries on from where it landed
         self._anchor = np.zeros(3)
         self._settle_rate = reference.dt / ANCHOR_SETTLE
-        self._ref_support = self._capture_support()
+        # Only scenes ask whether the capture stands on a foot (alone on its floor a figure cannot fall off).
+        self._ref_support = self._capture_support() if self._in_scene else None
         self._down = np.array([0.0, 0.0, -1.0])
         self._support_gap = None
         self._ray_geom = np.zeros(1, dtype=np.int32)
@@ -479,13 +480,9 @@ class Simulation:
         h, ref = self.h, self.ref
         if not len(h.foot_geoms):
             return np.zeros((ref.steps + 1, 0), dtype=bool)
-        data = mujoco.MjData(self.model)
-        low = np.empty((ref.steps + 1, len(h.foot_geoms)))
-        for k in range(ref.steps + 1):
-            data.qpos[h.root_qpos] = np.concatenate([ref.root_pos[k], ref.root_quat[k]])
-            data.qpos[h.joint_qpos] = ref.joint_quats[k]
-            mujoco.mj_kinematics(self.model, data)
-            low[k] = geom_bottoms(self.model, data, h.foot_geoms)
+        rows = trajectory_qpos(self.model, h.root_qpos, h.joint_qpos,
+                               np.concatenate([ref.root_pos, ref.root_quat], axis=1), ref.joint_quats)
+        low = geom_bottoms_along(self.model, rows, h.foot_geoms)
         return low <= low.min() + SUPPORT_TOLERANCE
 
     def _unsupported(self) -> bool:
