@@ -5,7 +5,7 @@ import numpy as np
 
 __all__ = [
     "mul", "conj", "normalize", "from_matrix", "to_matrix", "log", "exp",
-    "slerp", "rotate", "canonical", "angle_between",
+    "slerp", "rotate", "canonical", "angle_between", "continuous",
 ]
 
 
@@ -133,3 +133,17 @@ def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Rotation angle (radians) from a to b."""
     dot = np.abs(np.sum(normalize(a) * normalize(b), axis=-1))
     return 2.0 * np.arccos(np.clip(dot, -1.0, 1.0))
+
+
+def continuous(q: np.ndarray) -> np.ndarray:
+    """Flip signs along axis 0 (time) so neighbouring quaternions lie in one hemisphere.
+
+    A sample flips when an odd number of sign changes precede it, so the
+    running product of the neighbours' dot-product signs says which.
+    """
+    q = np.asarray(q, dtype=float)
+    if len(q) < 2:
+        return q.copy()
+    step = np.where(np.sum(q[1:] * q[:-1], axis=-1) < 0, -1.0, 1.0)
+    sign = np.concatenate([np.ones((1,) + step.shape[1:]), np.cumprod(step, axis=0)])
+    return q * sign[..., None]

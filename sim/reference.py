@@ -85,8 +85,8 @@ class Reference:
         rest_rel = np.einsum("nji,njk->nik", rest[parents], rest[1:])
         pose_rel = np.einsum("fnji,fnjk->fnik", world_rot[:, parents], world_rot[:, 1:])
         local = np.einsum("nji,fnjk->fnik", rest_rel, pose_rel)
-        q_joint = _continuous(quat.from_matrix(local))
-        q_root = _continuous(quat.from_matrix(world_rot[:, 0]))
+        q_joint = quat.continuous(quat.from_matrix(local))
+        q_root = quat.continuous(quat.from_matrix(world_rot[:, 0]))
         p_root = world_heads[:, 0]
 
         # Velocities at the samples by (central) differences, in seconds.
@@ -120,15 +120,6 @@ class Reference:
             glitch_frames=_glitches(frames, fps, world_rot[:, skeleton.lengths >= GLITCH_MIN_BONE], world_heads),
             small_glitches=_small_glitches(frames, fps, world_rot, skeleton.lengths < GLITCH_MIN_BONE),
         )
-
-
-def _continuous(q: np.ndarray) -> np.ndarray:
-    """Flip signs along time so neighbouring quaternions lie in one hemisphere."""
-    q = q.copy()
-    for f in range(1, len(q)):
-        flip = np.sum(q[f] * q[f - 1], axis=-1) < 0
-        q[f][flip] *= -1
-    return q
 
 
 def _angular_velocity(q: np.ndarray, t: np.ndarray) -> np.ndarray:

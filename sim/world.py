@@ -147,7 +147,7 @@ class Movers:
                 continue
             frames = frame_start + np.arange(steps + 2) * dt * fps
             pos = np.stack([np.interp(frames, c.path_frames, c.path[:, i]) for i in range(3)], axis=1)
-            qs = _continuous(quat.normalize(np.asarray(c.path[:, 3:], dtype=float)))
+            qs = quat.continuous(quat.normalize(np.asarray(c.path[:, 3:], dtype=float)))
             idx = np.clip(np.searchsorted(c.path_frames, frames, side="right") - 1, 0, len(c.path_frames) - 2)
             span = c.path_frames[idx + 1] - c.path_frames[idx]
             a = np.clip((frames - c.path_frames[idx]) / np.where(span > 0, span, 1.0), 0.0, 1.0)
@@ -174,11 +174,3 @@ class Movers:
     def poses(self) -> dict[str, np.ndarray]:
         """(K+1, 7) recorded world pose per mover (views into one array)."""
         return {n: self._all[:, i] for i, n in enumerate(self.names)}
-
-
-def _continuous(q: np.ndarray) -> np.ndarray:
-    q = q.copy()
-    for i in range(1, len(q)):
-        if np.dot(q[i], q[i - 1]) < 0:
-            q[i] = -q[i]
-    return q

@@ -175,3 +175,15 @@ def test_angle_between():
     np.testing.assert_allclose(quat.angle_between(a, a), 0.0, atol=1e-6)
     # Unnormalised inputs are normalised first.
     np.testing.assert_allclose(quat.angle_between(3 * a, a), 0.0, atol=1e-6)
+
+
+def test_continuous_matches_the_frame_by_frame_flip():
+    rng = np.random.default_rng(3)
+    q = quat.normalize(rng.normal(size=(50, 5, 4)))
+    expected = q.copy()
+    for f in range(1, len(expected)):
+        flip = np.sum(expected[f] * expected[f - 1], axis=-1) < 0
+        expected[f][flip] *= -1
+    got = quat.continuous(q)
+    assert np.array_equal(got, expected)
+    assert np.all(np.sum(got[1:] * got[:-1], axis=-1) >= 0)
