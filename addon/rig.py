@@ -109,7 +109,6 @@ def sample_rig(scene, obj, frame_start: int, frame_end: int) -> RigSamples:
     """Validate and read the armature; the scene's current frame is restored."""
     check_armature(obj)
     check_range(obj, frame_start, frame_end)
-    lo, hi = animation_range(obj)
     bones, parents = _order(obj.data.bones)
     names = tuple(b.name for b in bones)
     nb = len(bones)
