@@ -21,12 +21,15 @@ class StrengthSchedule:
     """Strength multipliers at every control step (K+1 values each).
 
     ``joint`` is the global strength (it also scales the root), ``root`` the
-    root actuator's own, ``parts`` one column per body part in GROUPS order.
+    root actuator's own, ``parts`` one column per body part in GROUPS order;
+    ``joints``, if given, one column per ball joint (controller layers' gain
+    scales).
     """
 
     joint: np.ndarray
     root: np.ndarray
     parts: np.ndarray
+    joints: np.ndarray | None = None
 
     @classmethod
     def constant(cls, steps: int, joint: float = 1.0, root: float = 1.0,
@@ -42,6 +45,19 @@ class StrengthSchedule:
                 raise InvalidSetting(f"strength schedule '{name}' has shape {np.shape(value)}, expected {shape}")
             if not np.all(np.isfinite(value)) or np.any(np.asarray(value) < 0):
                 raise InvalidSetting(f"strength schedule '{name}' must be finite and >= 0")
+        if self.joints is not None:
+            if np.ndim(self.joints) != 2 or len(self.joints) != steps + 1:
+                raise InvalidSetting(f"strength schedule 'joints' has shape {np.shape(self.joints)}, "
+                                     f"expected ({steps + 1}, joints)")
+            if not np.all(np.isfinite(self.joints)) or np.any(np.asarray(self.joints) < 0):
+                raise InvalidSetting("strength schedule 'joints' must be finite and >= 0")
+
+    def with_joint_scale(self, scale: np.ndarray | None) -> "StrengthSchedule":
+        """The same schedule with per-joint multipliers (K+1, joints) folded in."""
+        if scale is None:
+            return self
+        joints = scale if self.joints is None else self.joints * scale
+        return StrengthSchedule(self.joint, self.root, self.parts, np.asarray(joints, dtype=float))
 
 
 @dataclass(frozen=True)

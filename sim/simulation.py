@@ -171,6 +171,11 @@ class Simulation:
         # Strength per control step, precomputed: global x part, and global x root (x the toggle).
         g = self.gains
         self._s_joint = self.schedule.joint[:, None] * self.schedule.parts[:, g.groups]
+        if self.schedule.joints is not None:
+            if self.schedule.joints.shape[1] != nj:
+                raise InvalidSetting(f"strength schedule 'joints' has {self.schedule.joints.shape[1]} columns, "
+                                     f"the figure has {nj} ball joints")
+            self._s_joint = self._s_joint * self.schedule.joints
         self._s_root = self.schedule.joint * self.schedule.root * (1.0 if g.use_root else 0.0)
         self._weak = self._s_joint < 0.5
         self._root_weak = (self.schedule.joint * self.schedule.root < 0.5) & g.use_root
