@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import InvalidSetting
+
 SEGMENTS = (
     "pelvis", "spine", "chest", "neck", "head", "clavicle", "upper_arm", "forearm",
     "hand", "finger", "thigh", "shin", "foot", "toe", "other",
@@ -247,3 +249,16 @@ def _arm_labels(n: int) -> list[str]:
     if n >= 4:
         return base + ["finger"] * (n - 4)
     return base[4 - n:]
+
+
+def bone_groups(names: tuple[str, ...], parents: np.ndarray, heads: np.ndarray,
+                overrides: dict[str, str] | None = None) -> list[str]:
+    """Each bone's body-part group (GROUPS), recognised and then the user's assignments on top."""
+    groups = [p.group for p in recognise(names, parents, heads)]
+    index = {n: i for i, n in enumerate(names)}
+    for bone, group in (overrides or {}).items():
+        if group not in GROUPS:
+            raise InvalidSetting.choice(f"body part of bone '{bone}'", group, GROUPS)
+        if bone in index:  # bones that are not simulated have nothing to assign
+            groups[index[bone]] = group
+    return groups

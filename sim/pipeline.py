@@ -1,7 +1,7 @@
 """One call from captured samples to a simulated, measured result."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import mujoco
 import numpy as np
@@ -13,6 +13,8 @@ from .reference import Reference
 from .schedule import Impulse, StrengthSchedule
 from .settings import SimSettings
 from .errors import InvalidSetting
+from .handoff import GroundAlignment, hand_off
+from .layers import ControllerLayer, MixedTargets, mix_layers
 from .simulation import ProgressCallback, SceneSimulation, SimResult, Simulation
 from .skeleton import Skeleton, check_height
 
@@ -27,11 +29,19 @@ class Run:
 
 def prepare(skeleton: Skeleton, frames: np.ndarray, fps: float, world_rot: np.ndarray, world_heads: np.ndarray,
             frame_start: float, frame_end: float, settings: SimSettings,
-            schedule: StrengthSchedule | None = None, impulses: tuple[Impulse, ...] = ()) -> Simulation:
-    """Validate, resample and build; the returned simulation has not stepped yet."""
+            schedule: StrengthSchedule | None = None, impulses: tuple[Impulse, ...] = (),
+            targets: MixedTargets | None = None) -> Simulation:
+    """Validate, resample and build; the returned simulation has not stepped yet.
+
+    ``targets`` (controller layers, a hand-off) replace the captured samples as
+    what the figure tracks; the samples still have to be valid.
+    """
     skeleton.check_lengths()
     reference = Reference.from_samples(skeleton, frames, fps, world_rot, world_heads, frame_start, frame_end,
                                        dt=settings.control_dt)
+    if targets is not None:
+        reference = targets.reference
+        schedule = _scaled_schedule(schedule, reference.steps, settings, targets)
     check_height(figure_height(skeleton, reference.world_heads) + HEAD_TOP)
     humanoid = build_humanoid(skeleton, reference.world_rot, reference.world_heads, reference.joint_quats,
                               np.concatenate([reference.root_pos, reference.root_quat], axis=1),
@@ -39,6 +49,37 @@ def prepare(skeleton: Skeleton, frames: np.ndarray, fps: float, world_rot: np.nd
                               substeps=settings.substeps, friction=settings.friction,
                               part_overrides=dict(settings.part_overrides), limb_collisions=settings.limb_collisions)
     return Simulation(humanoid, reference.with_joint_zero(humanoid.joint_zero), settings, schedule, tuple(impulses))
+
+
+def _scaled_schedule(schedule: StrengthSchedule | None, steps: int, settings: SimSettings,
+                     targets: MixedTargets) -> StrengthSchedule:
+    if targets.joint_gain is None and targets.root_gain is None:
+        return schedule
+    if schedule is None:
+        schedule = StrengthSchedule.constant(steps, settings.joint_strength, settings.root_strength,
+                                             settings.part_strength)
+    return schedule.scaled(targets.joint_gain, targets.root_gain)
+
+
+def recover_steps(settings: SimSettings, fps: float) -> int:
+    """Control steps of the recover window (as the simulation counts them)."""
+    return int(round(settings.recover_frames / (fps * settings.control_dt)))
+
+
+def controller_targets(skeleton: Skeleton, layers: list[ControllerLayer], settings: SimSettings,
+                       next_motion: Reference | None = None) -> tuple[MixedTargets, GroundAlignment | None]:
+    """A layer stack mixed, then (optionally) handed off into the next motion over the recover window."""
+    targets = mix_layers(skeleton, layers)
+    if next_motion is None:
+        return targets, None
+    if settings.recover_frames < MIN_HANDOFF_FRAMES:
+        raise InvalidSetting(f"the hand-off into the next motion happens over the recover window: set Recover to "
+                             f"at least {MIN_HANDOFF_FRAMES:g} frames (it is {settings.recover_frames:g})")
+    ref, align = hand_off(skeleton, targets.reference, next_motion, recover_steps(settings, targets.reference.fps))
+    return MixedTargets(ref, targets.joint_gain, targets.root_gain), align
+
+
+MIN_HANDOFF_FRAMES = 2.0
 
 
 def finish(sim: Simulation) -> Run:
@@ -68,6 +109,7 @@ class CharacterInput:
     settings: SimSettings
     schedule: StrengthSchedule | None = None
     impulses: tuple = ()
+    targets: MixedTargets | None = None
 
 
 def prepare_scene(characters: list[CharacterInput], frame_start: float, frame_end: float, colliders=(),
@@ -78,13 +120,17 @@ def prepare_scene(characters: list[CharacterInput], frame_start: float, frame_en
     if not characters:
         raise InvalidSetting("nothing to simulate: enable Stunt Double on at least one armature")
     first = characters[0].settings
-    refs, inputs = [], []
+    refs, inputs, chars = [], [], []
     for ch in characters:
         ch.skeleton.check_lengths()
         ref = Reference.from_samples(ch.skeleton, ch.frames, ch.fps, ch.world_rot, ch.world_heads,
                                      frame_start, frame_end, dt=first.control_dt)
+        if ch.targets is not None:
+            ref = ch.targets.reference
+            ch = replace(ch, schedule=_scaled_schedule(ch.schedule, ref.steps, ch.settings, ch.targets))
         check_height(figure_height(ch.skeleton, ref.world_heads) + HEAD_TOP)
         refs.append(ref)
+        chars.append(ch)
         inputs.append(CharacterModelInput(ch.skeleton, ref.world_rot, ref.world_heads, ref.joint_quats,
                                           np.concatenate([ref.root_pos, ref.root_quat], axis=1),
                                           ch.settings.body_mass, ch.settings.friction,
@@ -93,6 +139,6 @@ def prepare_scene(characters: list[CharacterInput], frame_start: float, frame_en
                                    ground=ground)
     data = mujoco.MjData(humanoids[0].model)
     sims = [Simulation(h, ref.with_joint_zero(h.joint_zero), ch.settings, ch.schedule, tuple(ch.impulses), data=data)
-            for h, ref, ch in zip(humanoids, refs, characters)]
+            for h, ref, ch in zip(humanoids, refs, chars)]
     movers = Movers(world, humanoids[0].model, frame_start, characters[0].fps, first.control_dt, refs[0].steps)
     return SceneSimulation(sims, world, movers)

@@ -52,12 +52,14 @@ class StrengthSchedule:
             if not np.all(np.isfinite(self.joints)) or np.any(np.asarray(self.joints) < 0):
                 raise InvalidSetting("strength schedule 'joints' must be finite and >= 0")
 
-    def with_joint_scale(self, scale: np.ndarray | None) -> "StrengthSchedule":
-        """The same schedule with per-joint multipliers (K+1, joints) folded in."""
-        if scale is None:
-            return self
-        joints = scale if self.joints is None else self.joints * scale
-        return StrengthSchedule(self.joint, self.root, self.parts, np.asarray(joints, dtype=float))
+    def scaled(self, joints: np.ndarray | None = None, root: np.ndarray | None = None) -> "StrengthSchedule":
+        """The same schedule with per-joint (K+1, joints) and root (K+1,) multipliers folded in."""
+        if joints is not None:
+            joints = np.asarray(joints, dtype=float) if self.joints is None else self.joints * joints
+        else:
+            joints = self.joints
+        return StrengthSchedule(self.joint, self.root if root is None else self.root * np.asarray(root, dtype=float),
+                                self.parts, joints)
 
 
 @dataclass(frozen=True)
