@@ -29,6 +29,8 @@ __all__ = [
     "add_strip",
     "push_active_action_down",
     "restore_active_action",
+    "ensure_pose",
+    "replace_channels",
 ]
 
 
@@ -86,7 +88,7 @@ def action_slot_for(action: bpy.types.Action, obj: bpy.types.ID):
     return None
 
 
-def _ensure_pose(obj: bpy.types.ID) -> None:
+def ensure_pose(obj: bpy.types.ID) -> None:
     """Work around a segfault on slotted Blender (seen on 5.0.1).
 
     Unassigning a slot that loses its last user (e.g. ``ad.action = None``,
@@ -166,10 +168,15 @@ def new_baked_action(
         action.id_root = getattr(obj, "id_type", "OBJECT")  # ID.id_type is Blender 3.5+
 
     fcurves, groups = _fcurve_container(action, obj)
+    _write_channels(fcurves, groups, frames, channels)
+    return action
+
+
+def _write_channels(fcurves, groups, frames: np.ndarray, channels: List[Channel]) -> None:
+    n = len(frames)
     interp = np.full(n, _linear_enum_value(), dtype=np.int32)
     co = np.empty(2 * n, dtype=np.float32)
     co[0::2] = frames
-
     for ch in channels:
         values = np.asarray(ch.values, dtype=np.float64).ravel()
         if len(values) != n:
@@ -188,7 +195,20 @@ def new_baked_action(
         fc.keyframe_points.foreach_set("co", co)
         fc.keyframe_points.foreach_set("interpolation", interp)
         fc.update()
-    return action
+
+
+def replace_channels(
+    action: bpy.types.Action,
+    obj: bpy.types.ID,
+    frames: np.ndarray,
+    channels: List[Channel],
+) -> None:
+    """Swap the F-curves of ``channels``' data paths (every index) in ``obj``'s slot for baked ones."""
+    fcurves, groups = _fcurve_container(action, obj)
+    paths = {ch.data_path for ch in channels}
+    for fc in [fc for fc in fcurves if fc.data_path in paths]:
+        fcurves.remove(fc)
+    _write_channels(fcurves, groups, np.asarray(frames, dtype=np.float64).ravel(), channels)
 
 
 def action_fingerprint(action: bpy.types.Action) -> str:
@@ -232,7 +252,7 @@ def add_strip(
     slot is always set explicitly (created if the action has none for obj).
     """
     if _is_slotted(action):
-        _ensure_pose(obj)
+        ensure_pose(obj)
     strip = track.strips.new(name, int(start), action)
     if _is_slotted(action):
         slot = _ensure_slot(action, obj)
@@ -276,7 +296,7 @@ def restore_active_action(obj: bpy.types.ID, track: bpy.types.NlaTrack) -> None:
     strip = track.strips[0]
     ad = obj.animation_data or obj.animation_data_create()
     if _is_slotted(strip.action):
-        _ensure_pose(obj)
+        ensure_pose(obj)
     # Assign before removing the track so the action never drops to 0 users.
     ad.action = strip.action
     if hasattr(ad, "action_slot") and strip.action_slot is not None:

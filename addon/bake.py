@@ -77,7 +77,7 @@ def channels_for(rig: RigSamples, frames: np.ndarray, basis: np.ndarray) -> list
     channels: list[action_io.Channel] = []
     for n, b in enumerate(rig.sim_bones):
         name = rig.bone_names[b]
-        path = f'pose.bones["{_escape(name)}"]'
+        path = f'pose.bones["{escape(name)}"]'
         rot = basis[:, n, :3, :3]
         rot = rot / np.linalg.norm(rot, axis=1, keepdims=True)  # drop any bone scale
         mode = rig.rotation_modes[b]
@@ -97,7 +97,7 @@ def channels_for(rig: RigSamples, frames: np.ndarray, basis: np.ndarray) -> list
     return channels
 
 
-def _escape(name: str) -> str:
+def escape(name: str) -> str:
     return name.replace("\\", "\\\\").replace('"', '\\"')
 
 
@@ -108,9 +108,9 @@ def find_track(obj, name: str = TRACK_NAME):
     return next((t for t in ad.nla_tracks if t.name == name), None)
 
 
-def remove_result(obj) -> bool:
-    """Delete the baked track and its action; True if there was one."""
-    track = find_track(obj)
+def remove_track(obj, name: str) -> bool:
+    """Delete one of our tracks and the actions we made for it; True if there was one."""
+    track = find_track(obj, name)
     if track is None:
         return False
     actions = [s.action for s in track.strips if s.action is not None]
@@ -120,6 +120,13 @@ def remove_result(obj) -> bool:
         if action.users == 0 and action.get("stunt_double"):
             bpy.data.actions.remove(action)
     return True
+
+
+def remove_result(obj) -> bool:
+    """Delete the baked track and its action, and a next motion placed after it; True if there was one."""
+    from .next_motion import TRACK_NAME as NEXT_TRACK_NAME
+    handed_off = remove_track(obj, NEXT_TRACK_NAME)
+    return remove_track(obj, TRACK_NAME) or handed_off
 
 
 def write_bake(obj, rig: RigSamples, frames: np.ndarray, channels: list[action_io.Channel],
@@ -139,10 +146,15 @@ def write_bake(obj, rig: RigSamples, frames: np.ndarray, channels: list[action_i
     strip.extrapolation = "NOTHING"
     strip.blend_type = "REPLACE"
     strip.use_auto_blend = False
-    span = float(frames[-1] - frames[0])
-    strip.blend_in = min(float(blend_in), span)
-    strip.blend_out = min(float(blend_out), span - strip.blend_in)
+    strip.blend_in, strip.blend_out = strip_blends(frames, blend_in, blend_out)
     return action, track, strip
+
+
+def strip_blends(frames: np.ndarray, blend_in: float, blend_out: float) -> tuple[float, float]:
+    """The result strip's blend-in and blend-out, fitted into its length."""
+    span = float(frames[-1] - frames[0])
+    bi = min(float(blend_in), span)
+    return bi, min(float(blend_out), span - bi)
 
 
 def clear(obj) -> bool:

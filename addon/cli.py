@@ -113,6 +113,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="don't steer the hips towards the capture (balance from the joints only)")
     sim.add_argument("--blend-in", type=float, metavar="N", help="frames over which the bake fades in")
     sim.add_argument("--blend-out", type=float, metavar="N", help="frames over which the bake fades out")
+    sim.add_argument("--next-action", metavar="ACTION",
+                     help="hand off at the range's end into this action, aligned to where the figure ends")
+    sim.add_argument("--next-frame", type=float, metavar="F",
+                     help="frame of the next action the figure reaches at the range's end (default: its first)")
     sim.add_argument("--output", metavar="PATH",
                      help="save to this .blend (default: save the opened file in place)")
     # issue 6: rendered preview
@@ -161,6 +165,25 @@ def _overrides(args) -> dict:
     return values
 
 
+def _handoff_props(args, props) -> dict:
+    """Object settings for --next-action / --next-frame (validated, not yet applied)."""
+    if args.next_action is None:
+        if args.next_frame is not None:
+            raise _Exit(2, "--next-frame needs --next-action")
+        return {}
+    action = bpy.data.actions.get(args.next_action)
+    if action is None:
+        names = ", ".join(repr(a.name) for a in bpy.data.actions if not a.get("stunt_double")) or "none"
+        raise _Exit(2, f"--next-action {args.next_action!r}: there is no such action (actions: {names})")
+    frame = float(action.frame_range[0]) if args.next_frame is None else args.next_frame
+    return {"end_target": 'NEXT_MOTION', "next_action": action, "next_frame": frame}
+
+
+def _restore(props, kept: dict) -> None:
+    for key, value in kept.items():
+        setattr(props, key, value)
+
+
 def _run(args) -> int:
     obj = _find_armature(args.armature)
     scene = _scene_for(obj)
@@ -202,11 +225,17 @@ def _run(args) -> int:
     except InvalidSetting as ex:
         raise _Exit(2, str(ex)) from None
 
+    handoff = _handoff_props(args, props)
+    kept = {k: getattr(props, k) for k in handoff}
     try:
+        for key, value in handoff.items():
+            setattr(props, key, value)
         runner.simulate(scene, obj, start, end, settings, report=lambda m: print(m, flush=True))
     except InvalidRange as ex:
+        _restore(props, kept)
         raise _Exit(2, str(ex)) from None
     except StuntDoubleError as ex:
+        _restore(props, kept)
         raise _Exit(1, str(ex)) from None
 
     # Only now (the bake succeeded) store the overrides, so the saved settings match the bake

@@ -98,6 +98,84 @@ class StuntDoubleImpulse(bpy.types.PropertyGroup):
     )
 
 
+LAYER_SOURCES = (
+    ('EVALUATED', "Evaluated Animation", "What the armature plays now: its action and NLA, as the animator sees it"),
+    ('ACTION', "Action", "Any action in the file, played on this armature"),
+)
+LAYER_PART_ITEMS = tuple((g.upper(), label, f"This layer drives the {label.lower()}", 1 << i)
+                         for i, (g, label) in enumerate(zip(PART_GROUPS, PART_LABELS)))
+ALL_LAYER_PARTS = {item[0] for item in LAYER_PART_ITEMS}
+
+
+class StuntDoubleLayer(bpy.types.PropertyGroup):
+    """One controller layer: a captured motion whose targets (and gains) mix into the figure's controllers."""
+
+    name: StringProperty(
+        name="Name",
+        description="Name of the layer",
+        default="Layer",
+    )
+    mute: BoolProperty(
+        name="Mute",
+        description="Leave this layer out of the mix",
+        default=False, options=_STATIC,
+    )
+    source: EnumProperty(
+        name="Source",
+        description="Where this layer's targets come from",
+        items=LAYER_SOURCES, default='EVALUATED', options=_STATIC,
+    )
+    action: PointerProperty(
+        type=bpy.types.Action,
+        name="Action",
+        description="Captured motion this layer follows (bones are matched by name)",
+        options=_STATIC,
+    )
+    weight: FloatProperty(
+        name="Weight",
+        description="Share of this layer in the mix, relative to the other layers (animatable, followed at "
+                    "every control step)",
+        default=1.0, min=0.0, max=10.0, soft_max=1.0, precision=3,
+    )
+    parts: EnumProperty(
+        name="Body Parts",
+        description="Body parts this layer drives; a part no layer drives follows every layer by weight",
+        items=LAYER_PART_ITEMS, options={'ENUM_FLAG'}, default=ALL_LAYER_PARTS,
+    )
+    drives_root: BoolProperty(
+        name="Root Motion",
+        description="This layer drives the root's position and orientation (the path through the world)",
+        default=True, options=_STATIC,
+    )
+    bone_collection: StringProperty(
+        name="Bone Collection",
+        description="Also drive every bone of this bone collection (Blender 4.0+), whatever its body part",
+        default="", options=_STATIC,
+    )
+    frame_offset: FloatProperty(
+        name="Offset",
+        description="Frames the layer's motion is shifted by: at the range's first frame it plays frame "
+                    "start + offset",
+        default=0.0, soft_min=-1000.0, soft_max=1000.0, precision=1, options=_STATIC,
+    )
+    speed: FloatProperty(
+        name="Speed",
+        description="Playback speed of the layer's motion (1 = as captured)",
+        default=1.0, min=0.05, max=10.0, soft_max=3.0, precision=2, options=_STATIC,
+    )
+    gain_scale: FloatProperty(
+        name="Gain Scale",
+        description="Multiplies the gains of the joints this layer drives, mixed by weight like the targets",
+        default=1.0, min=0.0, max=10.0, soft_max=3.0, precision=2, options=_STATIC,
+    )
+
+
+END_TARGETS = (
+    ('CAPTURE', "Capture", "Return to the original animation at the range's last frame"),
+    ('NEXT_MOTION', "Next Motion", "Hand off into another action, aligned to where the figure ends"),
+)
+
+
 class StuntDoubleSettings(bpy.types.PropertyGroup):
     # Frame range ----------------------------------------------------------------------------
     use_custom_range: BoolProperty(
@@ -277,6 +355,35 @@ class StuntDoubleSettings(bpy.types.PropertyGroup):
         default=0, min=0, options=_RESULT,
     )
 
+    # Controller layers and the hand-off --------------------------------------------------------
+    layers: CollectionProperty(
+        type=StuntDoubleLayer,
+        name="Controller Layers",
+        description="Motions whose controllers mix to drive the figure; empty = the evaluated animation",
+    )
+    layers_index: IntProperty(
+        name="Active Layer",
+        description="Selected row of the layer list",
+        default=0, min=0, options=_RESULT,
+    )
+    end_target: EnumProperty(
+        name="End Into",
+        description="What the figure returns to over the recover window at the end of the range",
+        items=END_TARGETS, default='CAPTURE', options=_STATIC,
+    )
+    next_action: PointerProperty(
+        type=bpy.types.Action,
+        name="Next Motion",
+        description="Action the range hands off into; it is placed on the NLA after the range, aligned in "
+                    "position and heading to where the simulated figure ends",
+        options=_STATIC,
+    )
+    next_frame: FloatProperty(
+        name="Next Frame",
+        description="Frame of the next motion the figure reaches at the range's last frame",
+        default=1.0, precision=1, options=_STATIC,
+    )
+
     # Result of the last run (written by the simulation) -------------------------------------
     has_result: BoolProperty(
         name="Has Result",
@@ -322,7 +429,7 @@ class StuntDoubleSettings(bpy.types.PropertyGroup):
     )
 
 
-CLASSES = (StuntDoubleBonePart, StuntDoubleImpulse, StuntDoubleSettings)
+CLASSES = (StuntDoubleBonePart, StuntDoubleImpulse, StuntDoubleLayer, StuntDoubleSettings)
 
 
 def register() -> None:

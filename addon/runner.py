@@ -9,7 +9,7 @@ import numpy as np
 from ..sim import SimSettings, pipeline
 from ..sim.errors import InvalidSetting, StuntDoubleError
 from ..sim.schedule import Impulse, StrengthSchedule, control_frames
-from . import animated, bake, rig
+from . import animated, bake, controller_layers, next_motion, rig
 
 VERSION = "0.1.0"
 
@@ -111,8 +111,10 @@ class SimulationJob:
         schedule = strength_schedule(obj, frame_start, frame_end, self.rig.fps, settings)
         impulses = tuple(impulses) + impulse_events(scene, obj, frame_start, frame_end)
         check_impulse_bones(obj, self.rig, impulses)
+        self.plan = controller_layers.plan(scene, obj, self.rig, settings)
         self.sim = pipeline.prepare(self.rig.skeleton, self.rig.frames, self.rig.fps, self.rig.world_rot,
-                                    self.rig.world_heads, frame_start, frame_end, settings, schedule, impulses)
+                                    self.rig.world_heads, frame_start, frame_end, settings, schedule, impulses,
+                                    targets=self.plan.targets if self.plan is not None else None)
         self.timings["build"] = time.perf_counter() - t
 
     @property
@@ -135,7 +137,9 @@ class SimulationJob:
         run = pipeline.finish(self.sim)
         self.timings["measure"] = time.perf_counter() - t
         t = time.perf_counter()
-        action, summary = bake_character(obj, self.rig, self.sim, run, self.settings, self.started)
+        handoff = next_bake(self.scene, obj, self.rig, run, self.plan, self.settings)
+        action, summary = bake_character(obj, self.rig, self.sim, run, self.settings, self.started,
+                                         plan=self.plan, handoff=handoff)
         self.timings["bake"] = time.perf_counter() - t
         return summary
 
@@ -149,10 +153,23 @@ def character_channels(samples: rig.RigSamples, run) -> tuple[np.ndarray, list]:
     return frames, bake.channels_for(samples, frames, basis)
 
 
+def next_bake(scene, obj, rig_samples, run, plan, s: SimSettings):
+    """The next motion's aligned strip, computed before anything is written (None without a hand-off)."""
+    if plan is None or plan.next_motion is None:
+        return None
+    frames = np.arange(rig_samples.frame_start, rig_samples.frame_end + 1).astype(float)
+    _, blend_out = bake.strip_blends(frames, s.blend_in, s.blend_out)
+    return next_motion.prepare(scene, obj, rig_samples, run, plan.next_motion, blend_out)
+
+
 def bake_character(obj, rig_samples, sim, run, s: SimSettings, started: float, extra_meta: dict | None = None,
-                   channels=None):
+                   channels=None, plan=None, handoff=None):
     """Write one figure's run onto its "Stunt Double" track and its last-run fields; (action, summary)."""
     frames, channels = channels if channels is not None else character_channels(rig_samples, run)
+    if plan is not None:
+        extra_meta = dict(extra_meta or {}, layers=list(plan.layer_names))
+        if plan.next_motion is not None:
+            extra_meta.update(next_action=plan.next_motion.action_name, next_frame=plan.next_motion.frame)
     meta = {"version": VERSION, "frame_start": rig_samples.frame_start, "frame_end": rig_samples.frame_end,
             "mean_error_mm": run.report.mean_error * 1000, "max_error_mm": run.report.max_error * 1000,
             "max_error_clean_mm": run.report.max_error_clean * 1000,
@@ -164,6 +181,9 @@ def bake_character(obj, rig_samples, sim, run, s: SimSettings, started: float, e
             "root_height_start": run.report.root_height_start, "root_height_end": run.report.root_height_end,
             "settings": _settings_record(s), **(extra_meta or {})}
     action, _, _ = bake.write_bake(obj, rig_samples, frames, channels, s.blend_in, s.blend_out, meta)
+    if handoff is not None:
+        next_motion.write(obj, handoff, {"version": VERSION, "frame_start": rig_samples.frame_start,
+                                         "frame_end": rig_samples.frame_end})
     summary = RunSummary(
         object_name=obj.name, frame_start=rig_samples.frame_start, frame_end=rig_samples.frame_end,
         mean_error_mm=run.report.mean_error * 1000, max_error_mm=run.report.max_error * 1000,
@@ -256,16 +276,17 @@ def _by_bone(glitches, names) -> dict:
 
 
 def _sample_without_previous_bake(scene, obj, frame_start: int, frame_end: int) -> rig.RigSamples:
-    """Sample the capture as the animator sees it, minus our own earlier result."""
-    track = bake.find_track(obj)
-    muted = track.mute if track is not None else None
-    if track is not None:
-        track.mute = True
+    """Sample the capture as the animator sees it, minus our own earlier result (and its next motion)."""
+    tracks = [t for t in (bake.find_track(obj), bake.find_track(obj, next_motion.TRACK_NAME)) if t is not None]
+    muted = [t.mute for t in tracks]
+    for t in tracks:
+        t.mute = True
     try:
         return rig.sample_rig(scene, obj, frame_start, frame_end)
     finally:
-        if track is not None:
-            track.mute = muted
+        for t, m in zip(tracks, muted):
+            t.mute = m
+        if tracks:
             scene.frame_set(scene.frame_current, subframe=scene.frame_subframe)
 
 

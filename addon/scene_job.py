@@ -31,7 +31,7 @@ import numpy as np
 from ..sim import SimSettings, pipeline, quat
 from ..sim.errors import InvalidSetting, StuntDoubleError
 from ..sim.schedule import Impulse
-from . import action_io, bake, runner, scene_colliders
+from . import action_io, bake, controller_layers, runner, scene_colliders
 from .rotations import EULER_ORDERS, euler_compatible, matrix_to_euler, quat_compatible, quat_to_axis_angle
 
 PROP_GROUP = "Object Transforms"
@@ -77,15 +77,18 @@ class SceneJob:
             if ad is not None and ad.use_tweak_mode:
                 raise StuntDoubleError(f"the NLA of '{o.name}' is in tweak mode: exit it first")
         self.settings = [settings] + [runner.settings_from_props(o.stunt_double) for o in self.objects[1:]]
-        self.rigs, inputs = [], []
+        self.rigs, self.plans, inputs = [], [], []
         for i, (o, s) in enumerate(zip(self.objects, self.settings)):
             samples = runner._sample_without_previous_bake(scene, o, frame_start, frame_end)
             events = (tuple(impulses) if i == 0 else ()) + runner.impulse_events(scene, o, frame_start, frame_end)
             runner.check_impulse_bones(o, samples, events)
             schedule = runner.strength_schedule(o, frame_start, frame_end, samples.fps, s)
             self.rigs.append(samples)
+            plan = controller_layers.plan(scene, o, samples, s)
+            self.plans.append(plan)
             inputs.append(pipeline.CharacterInput(samples.skeleton, samples.frames, samples.fps, samples.world_rot,
-                                                  samples.world_heads, s, schedule, events))
+                                                  samples.world_heads, s, schedule, events,
+                                                  plan.targets if plan is not None else None))
         self.fits = scene_colliders.scene_fits(scene, frame_start, frame_end)
         self.timings["sample"] = time.perf_counter() - self.started
         t = time.perf_counter()
@@ -305,10 +308,14 @@ class SceneJob:
                 "static_penetration_max_mm": float(self.penetration.max() * 1000),
                 "first_contact_frames": {n: self.frame_of(k) for n, k in self.first_contact.items()},
                 "impact_scale_contacts": 1}
+        handoffs = [runner.next_bake(self.scene, o, r, run, plan, s)
+                    for o, r, run, plan, s in zip(objects, self.rigs, runs, self.plans, self.settings)]
         # Everything is computed: from here on only writes, so a failure above changed nothing.
         summaries = []
-        for o, r, sim, run, s, ch in zip(objects, self.rigs, self.sim.characters, runs, self.settings, channels):
-            _, summary = runner.bake_character(o, r, sim, run, s, self.started, meta, channels=ch)
+        for o, r, sim, run, s, ch, plan, handoff in zip(objects, self.rigs, self.sim.characters, runs, self.settings,
+                                                       channels, self.plans, handoffs):
+            _, summary = runner.bake_character(o, r, sim, run, s, self.started, meta, channels=ch, plan=plan,
+                                               handoff=handoff)
             summaries.append(summary)
         for p in props:
             write_prop_bake(self.scene.objects[p.obj_name], p, dict(meta, version=runner.VERSION,

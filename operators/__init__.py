@@ -6,9 +6,10 @@ import bpy
 from . import bone_parts, clear, export_mjcf, simulate
 from . import preview  # issue 6: Render Preview
 from . import impulses  # issue 4: impulse events
+from . import layers  # issue 5: controller layers
 
 CLASSES = (*simulate.CLASSES, *clear.CLASSES, *export_mjcf.CLASSES, *bone_parts.CLASSES,
-           *preview.CLASSES, *impulses.CLASSES)
+           *preview.CLASSES, *impulses.CLASSES, *layers.CLASSES)
 
 
 def register() -> None:

@@ -316,5 +316,78 @@ def _draw_impulses(layout, context) -> None:
         sub.prop(item, "direction")
 
 
+class STUNT_DOUBLE_UL_layers(bpy.types.UIList):
+    """Controller layers: name, source and weight."""
+
+    bl_idname = "STUNT_DOUBLE_UL_layers"
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0, flt_flag=0):
+        try:
+            row = layout.row(align=True)
+            row.prop(item, "name", text="", emboss=False, icon='NLA')
+            source = (item.action.name if item.action else "(no action)") if item.source == 'ACTION' else "Evaluated"
+            row.label(text=source)
+            row.prop(item, "weight", text="")
+            row.prop(item, "mute", text="", icon='HIDE_ON' if item.mute else 'HIDE_OFF', emboss=False)
+        except Exception as ex:  # never break the list
+            layout.label(text=f"{ex}", icon='ERROR')
+
+
+class STUNT_DOUBLE_PT_layers(_SidebarPanel, bpy.types.Panel):
+    bl_idname = "STUNT_DOUBLE_PT_layers"
+    bl_label = "Controller Layers"
+    bl_parent_id = "STUNT_DOUBLE_PT_main"
+    bl_options = {'DEFAULT_CLOSED'}
+
+    @classmethod
+    def poll(cls, context):
+        return _armature(context) is not None
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = True  # layer weights are animatable
+        _safe_draw(layout, _draw_layers, context)
+
+
+def _draw_layers(layout, context) -> None:
+    obj = _armature(context)
+    if obj is None:
+        return
+    props = obj.stunt_double
+    row = layout.row()
+    row.template_list(STUNT_DOUBLE_UL_layers.bl_idname, "", props, "layers", props, "layers_index", rows=3)
+    col = row.column(align=True)
+    col.operator("stunt_double.layer_add", text="", icon='ADD')
+    col.operator("stunt_double.layer_remove", text="", icon='REMOVE')
+    col.separator()
+    col.operator("stunt_double.layer_move", text="", icon='TRIA_UP').direction = 'UP'
+    col.operator("stunt_double.layer_move", text="", icon='TRIA_DOWN').direction = 'DOWN'
+    if not props.layers:
+        layout.label(text="No layers: the figure tracks its animation", icon='INFO')
+    elif 0 <= props.layers_index < len(props.layers):
+        item = props.layers[props.layers_index]
+        col = layout.column()
+        col.prop(item, "source")
+        if item.source == 'ACTION':
+            col.prop(item, "action")
+        col.prop(item, "weight")
+        col.prop(item, "gain_scale")
+        col.prop(item, "frame_offset")
+        col.prop(item, "speed")
+        col.prop(item, "drives_root")
+        grid = col.column(heading="Body Parts")
+        grid.prop(item, "parts")
+        if hasattr(obj.data, "collections"):
+            col.prop_search(item, "bone_collection", obj.data, "collections")
+    layout.separator()
+    col = layout.column()
+    col.prop(props, "end_target")
+    if props.end_target == 'NEXT_MOTION':
+        col.prop(props, "next_action")
+        col.prop(props, "next_frame")
+        col.prop(props, "recover_frames", text="Hand-off Frames")
+
+
 CLASSES = (STUNT_DOUBLE_UL_bone_parts, STUNT_DOUBLE_PT_main, STUNT_DOUBLE_PT_body_parts, STUNT_DOUBLE_PT_last_run,
-           STUNT_DOUBLE_UL_impulses, STUNT_DOUBLE_PT_impulses)
+           STUNT_DOUBLE_UL_impulses, STUNT_DOUBLE_PT_impulses, STUNT_DOUBLE_UL_layers, STUNT_DOUBLE_PT_layers)
