@@ -141,3 +141,30 @@ def test_bad_hand_off_is_refused_and_changes_nothing(walk_into_run, case):
     with pytest.raises(RuntimeError, match=expected):
         bpy.ops.stunt_double.simulate_range(frame_start=START, frame_end=END)
     assert census() == before
+
+
+def test_layers_and_hand_off_in_a_stunt_scene(walk_into_run, shared_data, addon):
+    """With a collider in the scene the scene simulation runs: layers and the hand-off work there too."""
+    import demo_scenes
+    walk, run = walk_into_run
+    punch = import_bvh(shared_data / "bvh" / BANDAI / "dataset-1_punch_normal_001.bvh")
+    select(walk)
+    props = walk.stunt_double
+    bpy.ops.stunt_double.layer_add()
+    bpy.ops.stunt_double.layer_add()
+    props.layers[0].parts = {'LEG_L', 'LEG_R', 'SPINE', 'HEAD'}
+    props.layers[1].action = punch.animation_data.action
+    props.layers[1].parts = {'ARM_L', 'ARM_R'}
+    props.layers[1].drives_root = False
+    demo_scenes.add_box("FarWall", (0.2, 2.0, 1.0), (30.0, 0.0, 0.5))
+    select(walk)
+    scene_job = addon.addon.scene_job
+    scene_job.last_job = None
+    assert bpy.ops.stunt_double.simulate_range(frame_start=START, frame_end=END) == {"FINISHED"}
+    assert scene_job.last_job is not None and scene_job.last_job.names[0] == walk.name
+    tracks = [t.name for t in walk.animation_data.nla_tracks]
+    assert tracks == ["Stunt Double Capture", "Stunt Double Next", "Stunt Double"]
+    meta = walk.animation_data.nla_tracks["Stunt Double"].strips[0].action["stunt_double"]
+    assert list(meta["layers"]) == [props.layers[0].name, props.layers[1].name]
+    assert meta["next_action"] == run.animation_data.action.name
+    assert meta["mean_error_mm"] < 10.0
