@@ -103,8 +103,19 @@ def test_clear_removes_the_next_motion_too(walk_into_run, addon):
     assert census() == before
 
 
-def test_hand_off_round_trip_is_bit_identical(walk_into_run, addon, tmp_path):
+def test_hand_off_round_trip_is_bit_identical(walk_into_run, shared_data, addon, tmp_path):
+    """Layers (one with a keyed weight) and a hand-off: reopened and re-simulated, the same bake."""
     walk, _ = walk_into_run
+    punch = import_bvh(shared_data / "bvh" / BANDAI / "dataset-1_punch_normal_001.bvh")
+    select(walk)
+    bpy.ops.stunt_double.layer_add()
+    bpy.ops.stunt_double.layer_add()
+    layer = walk.stunt_double.layers[1]
+    layer.action, layer.parts, layer.drives_root = punch.animation_data.action, {'ARM_L', 'ARM_R'}, False
+    layer.weight = 0.2
+    layer.keyframe_insert("weight", frame=30)
+    layer.weight = 0.8
+    layer.keyframe_insert("weight", frame=80)
     name = walk.name
     fp = addon.addon.action_io.action_fingerprint
 

@@ -163,3 +163,30 @@ def test_bad_layers_are_refused_and_change_nothing(empty_file, shared_data, addo
     with pytest.raises(RuntimeError, match=expected):
         bpy.ops.stunt_double.simulate_range(frame_start=2, frame_end=60)
     assert census() == before
+
+
+@pytest.mark.parametrize("source", ["EVALUATED", "ACTION"])
+def test_offset_and_speed_retime_a_layer(empty_file, shared_data, addon, source):
+    """A layer at offset 10 and half speed: at frame f the figure plays the capture's frame
+    start + 10 + (f - start) / 2."""
+    walk = import_bvh(shared_data / "bvh" / BANDAI / "dataset-1_walk_normal_001.bvh")
+    props = walk.stunt_double
+    bpy.ops.stunt_double.layer_add()
+    layer = props.layers[0]
+    layer.source = source
+    layer.action = walk.animation_data.action
+    layer.frame_offset, layer.speed = 10.0, 0.5
+    start, end = 2, 120
+    assert bpy.ops.stunt_double.simulate_range(frame_start=start, frame_end=end) == {"FINISHED"}
+    frames = np.arange(start + 8, end - 8, 2)  # even offsets land on whole source frames
+    baked = local_rotations(walk, frames)
+    track = walk.animation_data.nla_tracks["Stunt Double"]
+    track.mute = True
+    retimed = local_rotations(walk, start + 10 + (frames - start) // 2)
+    as_is = local_rotations(walk, frames)
+    track.mute = False
+    legs, arms = part_masks(addon, walk)
+    moving = legs | arms
+    err, plain = angle_deg(baked[:, moving], retimed[:, moving]).mean(), angle_deg(baked[:, moving], as_is[:, moving]).mean()
+    print(f"{source} layer, offset 10, speed 0.5: {err:.2f} deg from the retimed capture, {plain:.2f} from the capture")
+    assert err < 3.0 and plain > 3 * err
