@@ -23,7 +23,7 @@ all: test
 
 help:
 	@echo "make demo       simulate a built-in walk (or BVH=clip.bvh) and save out/demo.blend"
-	@echo "make demo SCENE=obstacle|wall|topple|kick|car|ledge|boxes|tunnel   a stunt scene -> out/<name>.blend"
+	@echo "make demo SCENE=obstacle|wall|topple|kick|car|ledge|boxes|tunnel|layers|handoff   a stunt scene -> out/<name>.blend"
 	@echo "make test       build the extension and run the suite on bpy $(BPY_42) and $(BPY_50)"
 	@echo "make extension  build and validate dist/stunt_double-*.zip"
 	@echo "make test-gui   real-window tests: Debian's Blender 3.4 under Xvfb, screenshots in out/gui/"

@@ -1,7 +1,7 @@
 """make demo SCENE=<name>: build a stunt scene from the shared clips and generated props, Simulate Range,
 save out/<name>.blend and print the figures.
 
-Scenes: obstacle, wall, topple, kick, car, ledge, boxes (see SCENES). The builders are plain functions
+Scenes: obstacle, wall, topple, kick, car, ledge, boxes, tunnel, and layers and handoff (issue 5; see SCENES). The builders are plain functions
 of the open (empty) file, so tests/test_scene.py builds the very same scenes.
 
 Run with a Python that has bpy (make demo uses .venv/bpy50).
@@ -222,8 +222,38 @@ def scene_tunnel(data: Path, magnitude: float = 100.0, gap: float = 0.12, frame:
                                                           "thickness": thickness})
 
 
+PUNCH = BANDAI / "dataset-1_punch_normal_001.bvh"
+RUN = BANDAI / "dataset-1_run_active_001.bvh"
+
+
+def scene_layers(data: Path) -> Built:
+    """Controller layers: legs, spine and head from the walk, arms from the punch, in one simulation."""
+    w = walker(data)
+    punch = import_clip(data / PUNCH, "Puncher", location=(2.0, 0.0, 0.0))
+    select(w)
+    props = w.stunt_double
+    walk_layer, punch_layer = props.layers.add(), props.layers.add()
+    walk_layer.name, walk_layer.source = "Walk", 'EVALUATED'
+    walk_layer.parts = {'LEG_L', 'LEG_R', 'SPINE', 'HEAD'}
+    punch_layer.name, punch_layer.source, punch_layer.action = "Punch arms", 'ACTION', punch.animation_data.action
+    punch_layer.parts, punch_layer.drives_root = {'ARM_L', 'ARM_R'}, False
+    return Built("layers", w, 2, 150, info={"punch": punch.name})
+
+
+def scene_handoff(data: Path) -> Built:
+    """The walk hands off at frame 120 into the run at its frame 40, placed where the double ends."""
+    w = walker(data)
+    run = import_clip(data / RUN, "Runner", location=(2.0, 0.0, 0.0))
+    select(w)
+    props = w.stunt_double
+    props.end_target, props.next_action, props.next_frame = 'NEXT_MOTION', run.animation_data.action, 40.0
+    props.recover_frames = 15
+    return Built("handoff", w, 2, 120, info={"next": run.name})
+
+
 SCENES = {"obstacle": scene_obstacle, "wall": scene_wall, "topple": scene_topple, "kick": scene_kick,
-          "car": scene_car, "ledge": scene_ledge, "boxes": scene_boxes, "tunnel": scene_tunnel}
+          "car": scene_car, "ledge": scene_ledge, "boxes": scene_boxes, "tunnel": scene_tunnel,
+          "layers": scene_layers, "handoff": scene_handoff}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -260,7 +290,16 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     if result != {'FINISHED'}:
         return 1
-    job = importlib.import_module(module + ".addon.scene_job").last_job
+    scene_job = importlib.import_module(module + ".addon.scene_job")
+    if not scene_job.has_scene(scene, built.armature):
+        props = built.armature.stunt_double
+        print(f"  {built.armature.name}: tracking error mean {props.last_mean_error:.1f} mm, max "
+              f"{props.last_max_error:.1f} mm, {props.last_seconds:.2f} s; NLA tracks: "
+              + ", ".join(t.name for t in built.armature.animation_data.nla_tracks))
+        bpy.ops.wm.save_as_mainfile(filepath=str(out))
+        print(f"saved {out}")
+        return 0
+    job = scene_job.last_job
     for summary in job.summaries:
         print(f"  {summary.object_name}: {summary.report}")
     print(f"  simulate {job.timings['simulate']:.2f} s for {(built.end - built.start) / job.sim.ref.fps:.2f} s "
