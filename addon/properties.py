@@ -170,6 +170,15 @@ class StuntDoubleLayer(bpy.types.PropertyGroup):
     )
 
 
+def _next_action_changed(self, context) -> None:
+    """Keep the hand-off frame inside a newly picked next motion."""
+    action = self.next_action
+    if action is not None:
+        lo, hi = action.frame_range
+        if not lo <= self.next_frame <= hi:
+            self.next_frame = lo
+
+
 END_TARGETS = (
     ('CAPTURE', "Capture", "Return to the original animation at the range's last frame"),
     ('NEXT_MOTION', "Next Motion", "Hand off into another action, aligned to where the figure ends"),
@@ -376,7 +385,7 @@ class StuntDoubleSettings(bpy.types.PropertyGroup):
         name="Next Motion",
         description="Action the range hands off into; it is placed on the NLA after the range, aligned in "
                     "position and heading to where the simulated figure ends",
-        options=_STATIC,
+        options=_STATIC, update=_next_action_changed,
     )
     next_frame: FloatProperty(
         name="Next Frame",

@@ -179,3 +179,24 @@ def test_layers_and_hand_off_in_a_stunt_scene(walk_into_run, shared_data, addon)
     assert list(meta["layers"]) == [props.layers[0].name, props.layers[1].name]
     assert meta["next_action"] == run.animation_data.action.name
     assert meta["mean_error_mm"] < 10.0
+
+
+def test_cli_hands_off_into_a_next_action(walk_into_run, addon, tmp_path, capsys):
+    import importlib
+    from test_ui_operators import _assert_cli_error
+    walk, run = walk_into_run
+    walk.stunt_double.end_target = 'CAPTURE'  # the flags alone ask for the hand-off
+    cli = importlib.import_module(addon.__name__ + ".addon.cli")
+    out = tmp_path / "cli_handoff.blend"
+    base = ["simulate", "--armature", walk.name, "--start", str(START), "--end", str(END), "--output", str(out)]
+    _assert_cli_error(cli, capsys, base + ["--next-action", "Nope"], 2, "no such action")
+    _assert_cli_error(cli, capsys, base + ["--next-frame", "3"], 2, "--next-frame needs --next-action")
+    _assert_cli_error(cli, capsys, base + ["--next-action", run.animation_data.action.name, "--next-frame", "900"],
+                      1, "lies outside")
+    assert walk.stunt_double.end_target == 'CAPTURE'  # nothing stored on failure
+    name = walk.name
+    assert cli.main(base + ["--next-action", run.animation_data.action.name, "--next-frame", "40"]) == 0
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    walk = bpy.data.objects[name]
+    assert walk.stunt_double.end_target == 'NEXT_MOTION' and walk.stunt_double.next_frame == 40.0
+    assert "Stunt Double Next" in walk.animation_data.nla_tracks
