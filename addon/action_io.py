@@ -25,6 +25,7 @@ __all__ = [
     "new_baked_action",
     "action_slot_for",
     "iter_fcurves",
+    "evaluated_fcurves",
     "action_fingerprint",
     "add_strip",
     "push_active_action_down",
@@ -136,6 +137,37 @@ def iter_fcurves(action: bpy.types.Action) -> List[bpy.types.FCurve]:
     return [fc for _, fc in _iter_fcurves_with_slot(action)]
 
 
+def evaluated_fcurves(action: bpy.types.Action, slot) -> Optional[List[bpy.types.FCurve]]:
+    """The F-curves Blender evaluates for ``slot`` of ``action`` (every one on legacy Blender).
+
+    None where more than one plain keyframe layer/strip would take part
+    (layer influence or mix modes) or a slotted action has no slot to play.
+    """
+    if not _is_slotted(action):
+        return list(action.fcurves)
+    if slot is None:
+        return None
+    if len(action.layers) == 0:
+        return []
+    if len(action.layers) != 1 or len(action.layers[0].strips) != 1:
+        return None
+    layer = action.layers[0]
+    if getattr(layer, "influence", 1.0) != 1.0 or getattr(layer, "mix_mode", "REPLACE") != "REPLACE":
+        return None
+    strip = layer.strips[0]
+    if getattr(strip, "type", "KEYFRAME") != "KEYFRAME":
+        return None
+    if hasattr(strip, "channelbag"):
+        # Not strip.channelbags: items reached by iterating carry a longer RNA ancestry, which makes every
+        # later foreach_get on their keys several times slower (seen on 5.0.1).
+        bag = strip.channelbag(slot)
+        return list(bag.fcurves) if bag is not None else []
+    for bag in getattr(strip, "channelbags", ()):
+        if bag.slot is not None and bag.slot.identifier == slot.identifier:
+            return list(bag.fcurves)
+    return []
+
+
 def _fcurve_container(action: bpy.types.Action, obj: bpy.types.ID):
     """Return ``(fcurves collection, groups collection)`` to write into."""
     if not _is_slotted(action):
@@ -183,11 +215,17 @@ def new_baked_action(
             # differently named group kwarg of fcurves.new().
             grp = groups.get(ch.group) or groups.new(ch.group)
             fc.group = grp
-        fc.keyframe_points.add(n)
+        # Linear keys never use their handles; auto smoothing's per-curve solve would triple the write.
+        fc.auto_smoothing = "NONE"
+        keys = fc.keyframe_points
+        keys.add(n)
         co[1::2] = values
-        fc.keyframe_points.foreach_set("co", co)
-        fc.keyframe_points.foreach_set("interpolation", interp)
-        fc.update()
+        keys.foreach_set("co", co)
+        keys.foreach_set("interpolation", interp)
+        if hasattr(keys, "handles_recalc"):
+            keys.handles_recalc()  # the keys are in order already: update() would also sort them
+        else:
+            fc.update()
     return action
 
 

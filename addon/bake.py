@@ -20,80 +20,139 @@ CAPTURE_TRACK_NAME = "Stunt Double Capture"
 def affine_inverse(a: np.ndarray) -> np.ndarray:
     """Inverse of affine 4x4 matrices (..., 4, 4) by the 3x3 adjugate: batched LAPACK is far slower here."""
     m = a[..., :3, :3]
-    c0 = np.cross(m[..., 1, :], m[..., 2, :])
-    c1 = np.cross(m[..., 2, :], m[..., 0, :])
-    c2 = np.cross(m[..., 0, :], m[..., 1, :])
-    det = np.einsum("...i,...i->...", m[..., 0, :], c0)
-    inv3 = np.stack([c0, c1, c2], axis=-1) / det[..., None, None]
-    out = np.zeros_like(a)
-    out[..., :3, :3] = inv3
-    out[..., :3, 3] = -np.einsum("...ij,...j->...i", inv3, a[..., :3, 3])
+    m00, m01, m02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
+    m10, m11, m12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
+    m20, m21, m22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
+    out = np.zeros_like(a, dtype=np.float64)
+    inv3 = out[..., :3, :3]
+    inv3[..., 0, 0] = m11 * m22 - m12 * m21
+    inv3[..., 0, 1] = m02 * m21 - m01 * m22
+    inv3[..., 0, 2] = m01 * m12 - m02 * m11
+    inv3[..., 1, 0] = m12 * m20 - m10 * m22
+    inv3[..., 1, 1] = m00 * m22 - m02 * m20
+    inv3[..., 1, 2] = m02 * m10 - m00 * m12
+    inv3[..., 2, 0] = m10 * m21 - m11 * m20
+    inv3[..., 2, 1] = m01 * m20 - m00 * m21
+    inv3[..., 2, 2] = m00 * m11 - m01 * m10
+    det = m00 * inv3[..., 0, 0] + m01 * inv3[..., 1, 0] + m02 * inv3[..., 2, 0]
+    inv3 /= det[..., None, None]
+    out[..., :3, 3] = -(inv3 @ a[..., :3, 3:4])[..., 0]
     out[..., 3, 3] = 1.0
     return out
 
 
-def pose_matrices(rig: RigSamples, frames: np.ndarray, sim_heads: np.ndarray, sim_rot: np.ndarray) -> np.ndarray:
-    """Armature-space pose matrices of every bone with the simulated bones replaced, (F, nb, 4, 4)."""
+def _frame_index(rig: RigSamples, frames: np.ndarray):
+    """Rows of ``rig``'s per-frame arrays for ``frames``: a slice when they are all of them."""
+    if len(frames) == len(rig.frames) and np.array_equal(frames, rig.frames):
+        return slice(None)
     idx = np.searchsorted(rig.frames, frames)
     if np.any(rig.frames[np.minimum(idx, len(rig.frames) - 1)] != frames):
         raise ValueError("bake frames must be sampled frames")
-    objm = rig.object_matrices[idx]
-    orig = rig.pose_matrices[idx]
-    world = np.zeros(sim_rot.shape[:2] + (4, 4))
-    world[..., :3, :3] = sim_rot * rig.scale
-    world[..., :3, 3] = sim_heads
+    return idx
+
+
+def simulated_basis(rig: RigSamples, frames: np.ndarray, sim_heads: np.ndarray,
+                    sim_rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """matrix_basis rotations (F, n, 3, 3) of the simulated bones and the simulated root's location (F, 3).
+
+    basis = inv(inv(parent rest) @ rest) @ inv(parent pose) @ pose. Between two simulated bones the
+    object matrix cancels and the parent's world rotation inverts by transposing; only bones under an
+    unsimulated parent (the root, bones below a non-deform bone) need full matrices.
+    """
+    idx = _frame_index(rig, frames)
+    sim = np.asarray(rig.sim_bones)
+    slot = {int(b): n for n, b in enumerate(sim)}
+    parents = rig.bone_parents[sim]
+    rest_parent = np.where((parents < 0)[:, None, None], np.eye(4), rig.rest_local[np.maximum(parents, 0)])
+    rest_to_parent = np.linalg.inv(rig.rest_local[sim]) @ rest_parent  # (n, 4, 4), constant
+    rot = np.empty(sim_rot.shape)
+    inner = np.array([p in slot for p in parents])
+    if np.any(inner):
+        cols = np.nonzero(inner)[0]
+        parent_rot = sim_rot[:, [slot[int(p)] for p in parents[cols]]]
+        rot[:, cols] = rest_to_parent[cols, :3, :3] @ (np.swapaxes(parent_rot, -1, -2) @ sim_rot[:, cols])
+    outer = np.nonzero(~inner)[0]
+    unsimulated_pose = _unsimulated_pose(rig, idx, sim_heads, sim_rot)
+    root_loc = np.zeros((len(frames), 3))
+    for n in outer:
+        p = int(parents[n])
+        world = _world(rig, sim_heads[:, n], sim_rot[:, n])
+        pose = affine_inverse(rig.object_matrices[idx]) @ world
+        parent = unsimulated_pose(p) if p >= 0 else np.eye(4)
+        basis = rest_to_parent[n] @ affine_inverse(parent) @ pose
+        rot[:, n] = basis[:, :3, :3]
+        if n == 0:
+            root_loc = basis[:, :3, 3]
+    return rot, root_loc
+
+
+def _world(rig: RigSamples, heads: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """World matrices (F, 4, 4) of one simulated bone."""
+    world = np.zeros(rot.shape[:-2] + (4, 4))
+    world[..., :3, :3] = rot * rig.scale
+    world[..., :3, 3] = heads
     world[..., 3, 3] = 1.0
-    sim_arm = np.einsum("fij,fnjk->fnik", affine_inverse(objm), world)
+    return world
 
-    new = orig.copy()
+
+def _unsimulated_pose(rig: RigSamples, idx, sim_heads: np.ndarray, sim_rot: np.ndarray):
+    """Armature-space pose of an unsimulated bone after the bake: it keeps its own local motion and follows
+    its parent, so below a simulated bone it moves with it."""
     slot = {int(b): n for n, b in enumerate(rig.sim_bones)}
-    for b, p in enumerate(rig.bone_parents):
+    memo: dict[int, np.ndarray] = {}
+
+    def pose(b: int) -> np.ndarray:
+        if b not in memo:
+            orig = rig.pose_matrices[idx, b]
+            p = int(rig.bone_parents[b])
+            if b in slot:
+                world = _world(rig, sim_heads[:, slot[b]], sim_rot[:, slot[b]])
+                memo[b] = affine_inverse(rig.object_matrices[idx]) @ world
+            elif p < 0 or not _below_simulated(rig, p, slot):
+                memo[b] = orig
+            else:
+                memo[b] = pose(p) @ affine_inverse(rig.pose_matrices[idx, p]) @ orig
+        return memo[b]
+    return pose
+
+
+def _below_simulated(rig: RigSamples, b: int, slot: dict) -> bool:
+    while b >= 0:
         if b in slot:
-            new[:, b] = sim_arm[:, slot[b]]
-        elif p >= 0 and p != b:
-            # A bone we do not simulate keeps its own local motion and follows its parent.
-            rest_rel = affine_inverse(rig.rest_local[p]) @ rig.rest_local[b]
-            basis = affine_inverse(rest_rel) @ affine_inverse(orig[:, p]) @ orig[:, b]
-            new[:, b] = new[:, p] @ rest_rel @ basis
-    return new
+            return True
+        b = int(rig.bone_parents[b])
+    return False
 
 
-def basis_matrices(rig: RigSamples, pose: np.ndarray, bones: np.ndarray) -> np.ndarray:
-    """pose_bone.matrix_basis of ``bones`` from armature-space pose matrices."""
-    out = np.empty((pose.shape[0], len(bones), 4, 4))
-    for n, b in enumerate(bones):
-        p = rig.bone_parents[b]
-        if p < 0:
-            out[:, n] = affine_inverse(rig.rest_local[b]) @ pose[:, b]
-        else:
-            rest_rel = affine_inverse(rig.rest_local[p]) @ rig.rest_local[b]
-            out[:, n] = affine_inverse(rest_rel) @ affine_inverse(pose[:, p]) @ pose[:, b]
-    return out
-
-
-def channels_for(rig: RigSamples, frames: np.ndarray, basis: np.ndarray) -> list[action_io.Channel]:
+def channels_for(rig: RigSamples, frames: np.ndarray, rot: np.ndarray, root_loc: np.ndarray
+                 ) -> list[action_io.Channel]:
     """F-curve channels in each bone's own rotation mode; location on the simulated root only."""
-    idx = np.searchsorted(rig.frames, frames)
+    idx = _frame_index(rig, frames)
+    rot = rot / np.sqrt(np.einsum("...ij,...ij->...j", rot, rot))[..., None, :]  # drop any bone scale
+    modes = [rig.rotation_modes[b] for b in rig.sim_bones]
+    values: list = [None] * len(modes)
+    for mode in set(modes):
+        cols = [n for n, m in enumerate(modes) if m == mode]
+        bones = rig.sim_bones[cols]
+        r = rot[:, cols]
+        if mode in EULER_ORDERS:
+            # The original channels' own branch (Euler wraps, quaternion sign), so both blend smoothly.
+            v = euler_compatible(matrix_to_euler(r, mode), rig.pose_euler[idx][:, bones], mode)
+        elif mode == "AXIS_ANGLE":
+            v = quat_to_axis_angle(matrix_to_quat(r))
+        else:
+            v = quat_compatible(matrix_to_quat(r), rig.pose_quat[idx][:, bones])
+        for k, n in enumerate(cols):
+            values[n] = v[:, k]
     channels: list[action_io.Channel] = []
     for n, b in enumerate(rig.sim_bones):
         name = rig.bone_names[b]
         path = f'pose.bones["{_escape(name)}"]'
-        rot = basis[:, n, :3, :3]
-        rot = rot / np.linalg.norm(rot, axis=1, keepdims=True)  # drop any bone scale
-        mode = rig.rotation_modes[b]
-        if mode in EULER_ORDERS:
-            # The original channels' own branch (Euler wraps, quaternion sign), so both blend smoothly.
-            values = euler_compatible(matrix_to_euler(rot, mode), rig.pose_euler[idx, b], mode)
-            channels += [action_io.Channel(f"{path}.rotation_euler", i, name, values[:, i]) for i in range(3)]
-        elif mode == "AXIS_ANGLE":
-            values = quat_to_axis_angle(matrix_to_quat(rot))
-            channels += [action_io.Channel(f"{path}.rotation_axis_angle", i, name, values[:, i]) for i in range(4)]
-        else:
-            values = quat_compatible(matrix_to_quat(rot), rig.pose_quat[idx, b])
-            channels += [action_io.Channel(f"{path}.rotation_quaternion", i, name, values[:, i]) for i in range(4)]
+        prop = {"AXIS_ANGLE": "rotation_axis_angle", "QUATERNION": "rotation_quaternion"}.get(modes[n],
+                                                                                              "rotation_euler")
+        channels += [action_io.Channel(f"{path}.{prop}", i, name, values[n][:, i]) for i in range(values[n].shape[1])]
         if n == 0:
-            loc = basis[:, n, :3, 3]
-            channels += [action_io.Channel(f"{path}.location", i, name, loc[:, i]) for i in range(3)]
+            channels += [action_io.Channel(f"{path}.location", i, name, root_loc[:, i]) for i in range(3)]
     return channels
 
 

@@ -8,6 +8,7 @@ import numpy as np
 from ..sim.body_parts import parse_name
 from ..sim.errors import InvalidRange, InvalidReference, InvalidSkeleton
 from ..sim.skeleton import Skeleton
+from . import fast_sample
 
 STATIC_TOLERANCE = 1e-5
 
@@ -34,6 +35,7 @@ class RigSamples:
     frame_start: int
     frame_end: int
     scale: float                       # uniform object scale
+    sampler: str = "frame_set"          # how the motion was read: "fcurves" or "frame_set"
 
 
 def _matrices(collection, prop: str, count: int) -> np.ndarray:
@@ -105,47 +107,40 @@ def _order(bones) -> tuple[list, list[int]]:
     return ordered, [index[b.parent.name] if b.parent is not None else -1 for b in ordered]
 
 
-def sample_rig(scene, obj, frame_start: int, frame_end: int) -> RigSamples:
-    """Validate and read the armature; the scene's current frame is restored."""
+def sample_rig(scene, obj, frame_start: int, frame_end: int, method: str = "auto") -> RigSamples:
+    """Validate and read the armature; the scene's current frame is left as it was.
+
+    ``method``: "auto" reads the F-curves where they alone decide the pose and
+    steps the scene otherwise, "fcurves" insists (``fast_sample.Ineligible``),
+    "frame_set" always steps the scene.
+    """
     check_armature(obj)
     check_range(obj, frame_start, frame_end)
     bones, parents = _order(obj.data.bones)
     names = tuple(b.name for b in bones)
     nb = len(bones)
-    pose_bones = [obj.pose.bones[n] for n in names]
-    rest_local = np.array([np.array(b.matrix_local) for b in bones])
+    rest_local = np.array([np.array(b.matrix_local) for b in bones], dtype=np.float64)  # mathutils gives float32
 
     # Only the range itself: a frame beyond it may belong to another take (CMU's T-pose frame 1).
     frames = np.arange(int(frame_start), int(frame_end) + 1)
-    F = len(frames)
-    pose = np.empty((F, nb, 4, 4))
-    objm = np.empty((F, 4, 4))
-    eul = np.empty((F, nb, 3))
-    qua = np.empty((F, nb, 4))
-    current = scene.frame_current, scene.frame_subframe
-    count = len(obj.pose.bones)
-    buf, buf3, buf4 = np.empty(count * 16), np.empty(count * 3), np.empty(count * 4)
-    order = np.array([list(obj.pose.bones).index(pb) for pb in pose_bones])
-    try:
-        for i, f in enumerate(frames):
-            scene.frame_set(int(f))
-            objm[i] = np.array(obj.matrix_world)
-            obj.pose.bones.foreach_get("matrix", buf)
-            pose[i] = buf.reshape(-1, 4, 4).transpose(0, 2, 1)[order]
-            obj.pose.bones.foreach_get("rotation_euler", buf3)
-            eul[i] = buf3.reshape(-1, 3)[order]
-            obj.pose.bones.foreach_get("rotation_quaternion", buf4)
-            qua[i] = buf4.reshape(-1, 4)[order]
-    finally:
-        scene.frame_set(current[0], subframe=current[1])
+    track, sampler = None, "frame_set"
+    if method != "frame_set":
+        try:
+            track, sampler = fast_sample.sample(scene, obj, bones, parents, rest_local, frames), "fcurves"
+        except fast_sample.Ineligible:
+            if method == "fcurves":
+                raise
+    if track is None:
+        track = _sample_by_frame_set(scene, obj, names, frames)
+    objm, pose = track.object_matrices, track.pose_matrices
     if not np.all(np.isfinite(pose)):
         raise InvalidReference(f"the animation of '{obj.name}' evaluates to non-finite bone matrices")
 
     scale = float(np.cbrt(abs(np.linalg.det(objm[0][:3, :3]))))
     sim = _simulated_bones(bones, parents, pose)
     keep = np.array(sim)
-    rest_world = np.einsum("ij,njk->nik", objm[0], rest_local[keep])
-    world = np.einsum("fij,fnjk->fnik", objm, pose[:, keep])
+    rest_world = objm[0] @ rest_local[keep]
+    world = objm[:, None] @ pose[:, keep]
     full = Skeleton(
         names=names, parents=np.array(parents), heads=np.zeros((nb, 3)), tails=np.zeros((nb, 3)),
         rest_rotations=np.repeat(np.eye(3)[None], nb, axis=0))
@@ -159,12 +154,40 @@ def sample_rig(scene, obj, frame_start: int, frame_end: int) -> RigSamples:
     )
     return RigSamples(
         object_name=obj.name, bone_names=names, bone_parents=np.array(parents), rest_local=rest_local,
-        rotation_modes=tuple(pb.rotation_mode for pb in pose_bones), frames=frames.astype(float),
+        rotation_modes=tuple(obj.pose.bones[n].rotation_mode for n in names), frames=frames.astype(float),
         fps=scene.render.fps / scene.render.fps_base, object_matrices=objm, pose_matrices=pose,
-        pose_euler=eul, pose_quat=qua,
+        pose_euler=track.pose_euler, pose_quat=track.pose_quat,
         sim_bones=keep, skeleton=skeleton, world_rot=world[:, :, :3, :3] / scale,
         world_heads=world[:, :, :3, 3], frame_start=int(frame_start), frame_end=int(frame_end), scale=scale,
+        sampler=sampler,
     )
+
+
+def _sample_by_frame_set(scene, obj, names: tuple[str, ...], frames: np.ndarray) -> fast_sample.PoseTrack:
+    """Blender's own evaluation, one frame_set per frame (constraints, drivers, any NLA set-up)."""
+    F, nb = len(frames), len(names)
+    pose = np.empty((F, nb, 4, 4))
+    objm = np.empty((F, 4, 4))
+    eul = np.empty((F, nb, 3))
+    qua = np.empty((F, nb, 4))
+    current = scene.frame_current, scene.frame_subframe
+    count = len(obj.pose.bones)
+    buf, buf3, buf4 = np.empty(count * 16), np.empty(count * 3), np.empty(count * 4)
+    position = {pb.name: i for i, pb in enumerate(obj.pose.bones)}
+    order = np.array([position[n] for n in names])
+    try:
+        for i, f in enumerate(frames):
+            scene.frame_set(int(f))
+            objm[i] = np.array(obj.matrix_world)
+            obj.pose.bones.foreach_get("matrix", buf)
+            pose[i] = buf.reshape(-1, 4, 4).transpose(0, 2, 1)[order]
+            obj.pose.bones.foreach_get("rotation_euler", buf3)
+            eul[i] = buf3.reshape(-1, 3)[order]
+            obj.pose.bones.foreach_get("rotation_quaternion", buf4)
+            qua[i] = buf4.reshape(-1, 4)[order]
+    finally:
+        scene.frame_set(current[0], subframe=current[1])
+    return fast_sample.PoseTrack(object_matrices=objm, pose_matrices=pose, pose_euler=eul, pose_quat=qua)
 
 
 def _simulated_bones(bones, parents: list[int], pose: np.ndarray) -> list[int]:

@@ -67,3 +67,46 @@ def quat_to_axis_angle(q: np.ndarray) -> np.ndarray:
     angle = np.linalg.norm(r, axis=-1)
     axis = np.where(angle[..., None] > 1e-9, r / np.maximum(angle, 1e-12)[..., None], [0.0, 1.0, 0.0])
     return np.concatenate([angle[..., None], axis], axis=-1)
+
+
+def euler_to_matrix(e: np.ndarray, order: str) -> np.ndarray:
+    """Rotations (..., 3, 3) of Blender Euler angles (..., 3) in ``order``: R = R_k(c) R_j(b) R_i(a).
+
+    The order's axes relabelled as x, y, z give R = Rz Ry Rx; an odd relabelling mirrors space, which
+    turns every angle around.
+    """
+    i, j, k = (_AXIS[c] for c in order)
+    sign = 1.0 if (j - i) % 3 == 1 else -1.0
+    a, b, c = sign * e[..., i], sign * e[..., j], sign * e[..., k]
+    ca, sa, cb, sb, cc, sc = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
+    m = np.empty(e.shape[:-1] + (3, 3))
+    m[..., i, i] = cc * cb
+    m[..., i, j] = cc * sb * sa - sc * ca
+    m[..., i, k] = cc * sb * ca + sc * sa
+    m[..., j, i] = sc * cb
+    m[..., j, j] = sc * sb * sa + cc * ca
+    m[..., j, k] = sc * sb * ca - cc * sa
+    m[..., k, i] = -sb
+    m[..., k, j] = cb * sa
+    m[..., k, k] = cb * ca
+    return m
+
+
+def pose_quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotations of pose-bone quaternions as Blender uses them: normalised, a zero one read as (0, 1, 0, 0)."""
+    norm = np.linalg.norm(q, axis=-1, keepdims=True)
+    q = np.where(norm > 0.0, q / np.where(norm > 0.0, norm, 1.0), [0.0, 1.0, 0.0, 0.0])
+    return quat.to_matrix(q)
+
+
+def axis_angle_to_matrix(aa: np.ndarray) -> np.ndarray:
+    """Rotations of Blender axis-angle channels (angle, x, y, z); a zero axis is no rotation."""
+    angle, axis = aa[..., 0], aa[..., 1:]
+    norm = np.linalg.norm(axis, axis=-1, keepdims=True)
+    n = axis / np.where(norm > 0.0, norm, 1.0)
+    c, s = np.cos(angle)[..., None, None], np.sin(angle)[..., None, None]
+    cross = np.zeros(aa.shape[:-1] + (3, 3))
+    cross[..., 0, 1], cross[..., 0, 2], cross[..., 1, 2] = -n[..., 2], n[..., 1], -n[..., 0]
+    cross[..., 1, 0], cross[..., 2, 0], cross[..., 2, 1] = n[..., 2], -n[..., 1], n[..., 0]
+    m = c * np.eye(3) + s * cross + (1.0 - c) * n[..., :, None] * n[..., None, :]
+    return np.where((norm > 0.0)[..., None], m, np.eye(3))

@@ -144,9 +144,8 @@ def character_channels(samples: rig.RigSamples, run) -> tuple[np.ndarray, list]:
     """(frames, F-curve channels) of a simulated run, for ``bake_character``."""
     frames = np.arange(samples.frame_start, samples.frame_end + 1).astype(float)
     heads, rots = run.result.sample(frames)
-    pose = bake.pose_matrices(samples, frames, heads, rots)
-    basis = bake.basis_matrices(samples, pose, samples.sim_bones)
-    return frames, bake.channels_for(samples, frames, basis)
+    rot, root_loc = bake.simulated_basis(samples, frames, heads, rots)
+    return frames, bake.channels_for(samples, frames, rot, root_loc)
 
 
 def bake_character(obj, rig_samples, sim, run, s: SimSettings, started: float, extra_meta: dict | None = None,

@@ -118,11 +118,16 @@ def exp(r: np.ndarray) -> np.ndarray:
 
 def slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray | float) -> np.ndarray:
     """Spherical interpolation, shortest path; t broadcasts over leading axes."""
-    t = np.asarray(t, dtype=float)
+    a, b, t = np.asarray(a, dtype=float), np.asarray(b, dtype=float), np.asarray(t, dtype=float)
     dot = np.sum(a * b, axis=-1)
-    b = np.where(dot[..., None] < 0.0, -b, b)
-    rel = mul(conj(a), b)
-    return normalize(mul(a, exp(log(rel) * t[..., None])))
+    sign = np.where(dot < 0.0, -1.0, 1.0)
+    half = np.arccos(np.clip(dot * sign, 0.0, 1.0))  # half the angle between the rotations
+    sin = np.sin(half)
+    near = sin < 1e-9  # (almost) the same rotation: plain blending is exact enough
+    safe = np.where(near, 1.0, sin)
+    wa = np.where(near, 1.0 - t, np.sin((1.0 - t) * half) / safe)
+    wb = np.where(near, t, np.sin(t * half) / safe) * sign
+    return normalize(wa[..., None] * a + wb[..., None] * b)
 
 
 def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
