@@ -199,6 +199,7 @@ def new_baked_action(
 
     fcurves, groups = _fcurve_container(action, obj)
     interp = np.full(n, _linear_enum_value(), dtype=np.int32)
+    co_ui = "co_ui" in bpy.types.Keyframe.bl_rna.properties  # Blender 2.90+
     co = np.empty(2 * n, dtype=np.float32)
     co[0::2] = frames
 
@@ -215,16 +216,17 @@ def new_baked_action(
             # differently named group kwarg of fcurves.new().
             grp = groups.get(ch.group) or groups.new(ch.group)
             fc.group = grp
-        # Linear keys never use their handles; auto smoothing's per-curve solve would triple the write.
-        fc.auto_smoothing = "NONE"
         keys = fc.keyframe_points
         keys.add(n)
         co[1::2] = values
-        keys.foreach_set("co", co)
-        keys.foreach_set("interpolation", interp)
-        if hasattr(keys, "handles_recalc"):
-            keys.handles_recalc()  # the keys are in order already: update() would also sort them
+        if co_ui:
+            # Linear keys never use their handles (changing the interpolation recomputes them), so instead of
+            # a handle pass per curve, as costly as the keys themselves, co_ui just moves them onto the key.
+            keys.foreach_set("co_ui", co)
         else:
+            keys.foreach_set("co", co)
+        keys.foreach_set("interpolation", interp)
+        if not co_ui:
             fc.update()
     return action
 

@@ -53,7 +53,8 @@ def _frame_index(rig: RigSamples, frames: np.ndarray):
 
 def simulated_basis(rig: RigSamples, frames: np.ndarray, sim_heads: np.ndarray,
                     sim_rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """matrix_basis rotations (F, n, 3, 3) of the simulated bones and the simulated root's location (F, 3).
+    """matrix_basis rotations (n, F, 3, 3), bones-major, of the simulated bones and the simulated root's
+    location (F, 3).
 
     basis = inv(inv(parent rest) @ rest) @ inv(parent pose) @ pose. Between two simulated bones the
     object matrix cancels and the parent's world rotation inverts by transposing; only bones under an
@@ -65,22 +66,20 @@ def simulated_basis(rig: RigSamples, frames: np.ndarray, sim_heads: np.ndarray,
     parents = rig.bone_parents[sim]
     rest_parent = np.where((parents < 0)[:, None, None], np.eye(4), rig.rest_local[np.maximum(parents, 0)])
     rest_to_parent = np.linalg.inv(rig.rest_local[sim]) @ rest_parent  # (n, 4, 4), constant
-    rot = np.empty(sim_rot.shape)
-    inner = np.array([p in slot for p in parents])
-    if np.any(inner):
-        cols = np.nonzero(inner)[0]
-        parent_rot = sim_rot[:, [slot[int(p)] for p in parents[cols]]]
-        rot[:, cols] = rest_to_parent[cols, :3, :3] @ (np.swapaxes(parent_rot, -1, -2) @ sim_rot[:, cols])
-    outer = np.nonzero(~inner)[0]
+    F = len(sim_rot)
+    rot = np.empty((len(sim), F, 3, 3))
+    root_loc = np.zeros((F, 3))
     unsimulated_pose = _unsimulated_pose(rig, idx, sim_heads, sim_rot)
-    root_loc = np.zeros((len(frames), 3))
-    for n in outer:
-        p = int(parents[n])
-        world = _world(rig, sim_heads[:, n], sim_rot[:, n])
-        pose = affine_inverse(rig.object_matrices[idx]) @ world
-        parent = unsimulated_pose(p) if p >= 0 else np.eye(4)
+    for n, p in enumerate(parents):
+        if p in slot:
+            # (R_parent @ Q^T)^T @ R = Q @ R_parent^T @ R; the constant product runs over all frames' rows at once
+            turned = (sim_rot[:, slot[int(p)]].reshape(-1, 3) @ rest_to_parent[n, :3, :3].T).reshape(F, 3, 3)
+            np.matmul(np.swapaxes(turned, -1, -2), sim_rot[:, n], out=rot[n])
+            continue
+        pose = affine_inverse(rig.object_matrices[idx]) @ _world(rig, sim_heads[:, n], sim_rot[:, n])
+        parent = unsimulated_pose(int(p)) if p >= 0 else np.eye(4)
         basis = rest_to_parent[n] @ affine_inverse(parent) @ pose
-        rot[:, n] = basis[:, :3, :3]
+        rot[n] = basis[:, :3, :3]
         if n == 0:
             root_loc = basis[:, :3, 3]
     return rot, root_loc
@@ -124,35 +123,41 @@ def _below_simulated(rig: RigSamples, b: int, slot: dict) -> bool:
     return False
 
 
+BLOCK = 4  # bones per vectorised step: their frames' matrices still fit in cache
+
+
 def channels_for(rig: RigSamples, frames: np.ndarray, rot: np.ndarray, root_loc: np.ndarray
                  ) -> list[action_io.Channel]:
-    """F-curve channels in each bone's own rotation mode; location on the simulated root only."""
+    """F-curve channels in each bone's own rotation mode from ``simulated_basis``; location on the root only."""
     idx = _frame_index(rig, frames)
-    rot = rot / np.sqrt(np.einsum("...ij,...ij->...j", rot, rot))[..., None, :]  # drop any bone scale
+    euler_ref, quat_ref = rig.pose_euler[idx], rig.pose_quat[idx]
     modes = [rig.rotation_modes[b] for b in rig.sim_bones]
     values: list = [None] * len(modes)
-    for mode in set(modes):
-        cols = [n for n, m in enumerate(modes) if m == mode]
-        bones = rig.sim_bones[cols]
-        r = rot[:, cols]
+    n = 0
+    while n < len(modes):
+        end = n + 1
+        while end < min(n + BLOCK, len(modes)) and modes[end] == modes[n]:
+            end += 1
+        bones, mode = rig.sim_bones[n:end], modes[n]
+        r = rot[n:end] / np.sqrt(np.einsum("...ij,...ij->...j", rot[n:end], rot[n:end]))[..., None, :]  # no scale
         if mode in EULER_ORDERS:
             # The original channels' own branch (Euler wraps, quaternion sign), so both blend smoothly.
-            v = euler_compatible(matrix_to_euler(r, mode), rig.pose_euler[idx][:, bones], mode)
+            v = euler_compatible(matrix_to_euler(r, mode), np.swapaxes(euler_ref[:, bones], 0, 1), mode)
         elif mode == "AXIS_ANGLE":
             v = quat_to_axis_angle(matrix_to_quat(r))
         else:
-            v = quat_compatible(matrix_to_quat(r), rig.pose_quat[idx][:, bones])
-        for k, n in enumerate(cols):
-            values[n] = v[:, k]
+            v = quat_compatible(matrix_to_quat(r), np.swapaxes(quat_ref[:, bones], 0, 1))
+        values[n:end] = list(v)
+        n = end
+    prop = {"AXIS_ANGLE": "rotation_axis_angle", "QUATERNION": "rotation_quaternion"}
     channels: list[action_io.Channel] = []
     for n, b in enumerate(rig.sim_bones):
         name = rig.bone_names[b]
-        path = f'pose.bones["{_escape(name)}"]'
-        prop = {"AXIS_ANGLE": "rotation_axis_angle", "QUATERNION": "rotation_quaternion"}.get(modes[n],
-                                                                                              "rotation_euler")
-        channels += [action_io.Channel(f"{path}.{prop}", i, name, values[n][:, i]) for i in range(values[n].shape[1])]
+        path = f'pose.bones["{_escape(name)}"].{prop.get(modes[n], "rotation_euler")}'
+        channels += [action_io.Channel(path, i, name, values[n][:, i]) for i in range(values[n].shape[1])]
         if n == 0:
-            channels += [action_io.Channel(f"{path}.location", i, name, root_loc[:, i]) for i in range(3)]
+            path = f'pose.bones["{_escape(name)}"].location'
+            channels += [action_io.Channel(path, i, name, root_loc[:, i]) for i in range(3)]
     return channels
 
 

@@ -30,21 +30,23 @@ class Ineligible(Exception):
 @dataclass
 class PoseTrack:
     object_matrices: np.ndarray  # (F, 4, 4)
-    pose_matrices: np.ndarray    # (F, nb, 4, 4) armature space
+    pose_matrices: np.ndarray    # (F, nb, 4, 4) armature space (may be a bones-major view)
     pose_euler: np.ndarray       # (F, nb, 3)
     pose_quat: np.ndarray        # (F, nb, 4)
 
 
 @dataclass
-class _Curve:
-    bone: int
-    channel: str
-    index: int
-    co: np.ndarray           # (K, 2)
-    codes: np.ndarray        # (K,) fcurve_eval interpolation codes
-    linear_extrapolation: bool
-    handle_left: np.ndarray | None
-    handle_right: np.ndarray | None
+class _Curves:
+    """The F-curves that decide the pose, their keys in one buffer (curve c owns rows starts[c]:+counts[c])."""
+
+    keys: list                       # each curve's keyframe_points, to read more where needed
+    bone: np.ndarray                 # (C,) bone index
+    channel: list[str]               # CHANNEL_SIZES key per curve
+    index: np.ndarray                # (C,) array index
+    linear_extrapolation: np.ndarray  # (C,) bool
+    co: np.ndarray                   # (N, 2) float32 key frames and values
+    starts: np.ndarray               # (C,)
+    counts: np.ndarray               # (C,)
 
 
 def sample(scene, obj, bones, parents, rest_local: np.ndarray, frames: np.ndarray) -> PoseTrack:
@@ -54,14 +56,13 @@ def sample(scene, obj, bones, parents, rest_local: np.ndarray, frames: np.ndarra
     _check_bones(bones, pose_bones)
     fcurves, times = _evaluated_source(obj, frames.astype(np.float64))
     index = {b.name: i for i, b in enumerate(bones)}
-    curves = _read_curves(fcurves, index)
+    curves = _read_keys(fcurves, index)
     channels = _static_channels(obj, [b.name for b in bones], len(frames))
     _apply_curves(channels, curves, times)
-    basis = pose_math.basis_matrices(channels, tuple(pb.rotation_mode for pb in pose_bones),
-                                     np.array([b.use_connect for b in bones]))
-    pose = pose_math.forward_kinematics(rest_local, parents, basis)
+    pose = pose_math.pose_matrices(rest_local, parents, tuple(pb.rotation_mode for pb in pose_bones),
+                                   [b.use_connect for b in bones], channels)
     objm = np.repeat(np.array(obj.matrix_basis, dtype=np.float64)[None], len(frames), axis=0)
-    return PoseTrack(object_matrices=objm, pose_matrices=np.ascontiguousarray(pose.transpose(1, 0, 2, 3)),
+    return PoseTrack(object_matrices=objm, pose_matrices=pose.transpose(1, 0, 2, 3),  # a view: no copy
                      pose_euler=np.ascontiguousarray(channels.euler.transpose(1, 0, 2)),
                      pose_quat=np.ascontiguousarray(channels.quaternion.transpose(1, 0, 2)))
 
@@ -145,16 +146,17 @@ def _check_strip(strip, frames: np.ndarray) -> None:
         raise Ineligible("the range leaves the NLA strip")
 
 
-def _interpolation_lookup(keys) -> np.ndarray:
-    """Blender's interpolation enum values -> fcurve_eval codes (-1 for easing modes)."""
+def _interpolation_codes(keys, raw: np.ndarray) -> np.ndarray:
+    """Blender's interpolation enum values -> fcurve_eval codes, -1 for easing modes."""
     items = keys[0].bl_rna.properties["interpolation"].enum_items
-    lookup = np.full(max(item.value for item in items) + 1, -1, dtype=np.int64)
+    lookup = np.full(max(item.value for item in items) + 1, -1, dtype=np.int32)
     for item in items:
         lookup[item.value] = _INTERPOLATION_CODES.get(item.identifier, -1)
-    return lookup
+    return lookup[raw]
 
 
-def _read_curves(fcurves, index: dict[str, int]) -> list[_Curve]:
+def _read_keys(fcurves, index: dict[str, int]) -> _Curves | None:
+    """Key frames and values of the curves Blender plays on pose-bone channels (interpolation only on demand)."""
     picked = []
     for fc in fcurves:
         if fc.mute or not fc.is_valid or (fc.group is not None and fc.group.mute):
@@ -174,36 +176,16 @@ def _read_curves(fcurves, index: dict[str, int]) -> list[_Curve]:
             continue  # evaluates to nothing: no keys, or a path Blender cannot resolve
         picked.append((fc, keys, bone, channel))
     if not picked:
-        return []
+        return None
     counts = np.array([len(keys) for _, keys, _, _ in picked])
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    # One buffer for all curves: the numpy work then runs once, not per curve.
-    co = np.empty(2 * counts.sum(), dtype=np.float32)
-    raw = np.empty(counts.sum(), dtype=np.int32)
+    co = np.empty(2 * counts.sum(), dtype=np.float32)  # one buffer: the numpy work then runs once, not per curve
     for (_, keys, _, _), a, n in zip(picked, starts, counts):
         keys.foreach_get("co", co[2 * a:2 * (a + n)])
-        keys.foreach_get("interpolation", raw[a:a + n])
-    codes = _interpolation_lookup(picked[0][1])[raw]
-    co = co.reshape(-1, 2).astype(np.float64)
-    bad = np.add.reduceat((codes < 0).astype(np.int64), starts) > 0
-    if np.any(bad):
-        raise Ineligible(f"the F-curve of '{picked[int(np.argmax(bad))][0].data_path}' uses easing interpolation")
-    backwards = np.diff(co[:, 0]) < 0
-    backwards[starts[1:] - 1] = False  # one curve's last key against the next curve's first
-    if np.any(backwards):
-        raise Ineligible("keys out of order")
-    bezier = np.add.reduceat((codes == fcurve_eval.BEZIER).astype(np.int64), starts) > 0
-    curves = []
-    for (fc, keys, bone, channel), a, n, has_bezier in zip(picked, starts, counts, bezier):
-        left = right = None
-        if has_bezier:
-            left, right = np.empty(2 * n, dtype=np.float32), np.empty(2 * n, dtype=np.float32)
-            keys.foreach_get("handle_left", left)
-            keys.foreach_get("handle_right", right)
-            left, right = left.reshape(n, 2), right.reshape(n, 2)
-        curves.append(_Curve(bone, channel, fc.array_index, co[a:a + n], codes[a:a + n],
-                             fc.extrapolation == 'LINEAR', left, right))
-    return curves
+    return _Curves(keys=[p[1] for p in picked], bone=np.array([p[2] for p in picked]), channel=[p[3] for p in picked],
+                   index=np.array([p[0].array_index for p in picked]),
+                   linear_extrapolation=np.array([p[0].extrapolation == 'LINEAR' for p in picked]),
+                   co=co.reshape(-1, 2), starts=starts, counts=counts)
 
 
 def _static_channels(obj, names: list[str], n_frames: int) -> pose_math.PoseChannels:
@@ -215,43 +197,79 @@ def _static_channels(obj, names: list[str], n_frames: int) -> pose_math.PoseChan
     for channel, size in CHANNEL_SIZES.items():
         buf = np.empty(len(pbs) * size, dtype=np.float32)
         pbs.foreach_get(channel, buf)
-        values[channel] = np.repeat(buf.reshape(-1, size)[take][:, None].astype(np.float64), n_frames, axis=1)
+        values[channel] = np.broadcast_to(buf.reshape(-1, size)[take][:, None].astype(np.float64),
+                                          (len(names), n_frames, size))
     return pose_math.PoseChannels(location=values["location"], euler=values["rotation_euler"],
                                   quaternion=values["rotation_quaternion"],
                                   axis_angle=values["rotation_axis_angle"], scale=values["scale"])
 
 
-def _apply_curves(channels: pose_math.PoseChannels, curves: list[_Curve], times: np.ndarray) -> None:
+def _apply_curves(channels: pose_math.PoseChannels, curves: _Curves | None, times: np.ndarray) -> None:
     """Overwrite the animated channels; for a channel keyed twice the later F-curve wins, as in Blender."""
-    last = {(c.bone, c.channel, c.index): n for n, c in enumerate(curves)}
-    keep = sorted(last.values())
-    sets: dict[bytes, list[int]] = {}
-    for n in keep:
-        co = curves[n].co
-        sets.setdefault(co[:, 0].tobytes(), []).append(n)
-    target = {"location": channels.location, "rotation_euler": channels.euler,
-              "rotation_quaternion": channels.quaternion, "rotation_axis_angle": channels.axis_angle,
-              "scale": channels.scale}
-    for members in sets.values():
-        group = [curves[n] for n in members]
-        values = fcurve_eval.evaluate(_curve_set(group), times)
-        for channel, array in target.items():
-            rows = [r for r, c in enumerate(group) if c.channel == channel]
-            if rows:
-                array[[group[r].bone for r in rows], :, [group[r].index for r in rows]] = values[rows]
+    if curves is None:
+        return
+    last = {(int(b), ch, int(i)): c for c, (b, ch, i) in enumerate(zip(curves.bone, curves.channel, curves.index))}
+    field = {"location": "location", "rotation_euler": "euler", "rotation_quaternion": "quaternion",
+             "rotation_axis_angle": "axis_angle", "scale": "scale"}
+    for rows, x in _same_key_frames(curves, np.array(sorted(last.values()))):
+        hits = fcurve_eval.key_hits(x, times)
+        if hits is not None:  # every frame on a key: its value, whatever the interpolation
+            values = curves.co[curves.starts[rows][:, None] + hits[None, :], 1].astype(np.float64)
+        else:
+            values = fcurve_eval.evaluate(_curve_set(curves, rows, x), times)
+        for channel, name in field.items():
+            mine = [r for r, c in enumerate(rows) if curves.channel[c] == channel]
+            if mine:
+                channels.writable(name)[curves.bone[rows[mine]], :, curves.index[rows[mine]]] = values[mine]
 
 
-def _curve_set(group: list[_Curve]) -> fcurve_eval.CurveSet:
-    K = len(group[0].co)
-    bezier = any(c.handle_left is not None for c in group)
+def _same_key_frames(curves: _Curves, rows: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``rows`` grouped by identical key frames, with those frames (a capture's curves all share theirs)."""
+    x_all = curves.co[:, 0]
+    out = []
+    todo = rows
+    while len(todo):
+        K, a = curves.counts[todo[0]], curves.starts[todo[0]]
+        same = todo[curves.counts[todo] == K]
+        starts = curves.starts[same]
+        if np.all(np.diff(starts) == K):  # laid out back to back: a view, no gather
+            frames = x_all[starts[0]:starts[0] + len(same) * K].reshape(len(same), K)
+        else:
+            frames = x_all[starts[:, None] + np.arange(K)[None, :]]
+        group = same[np.all(frames == x_all[a:a + K][None, :], axis=1)]
+        todo = np.setdiff1d(todo, group, assume_unique=True)
+        x = x_all[a:a + K].astype(np.float64)
+        if K > 1 and np.any(np.diff(x) < 0):
+            raise Ineligible("keys out of order")
+        out.append((group, x))
+    return out
 
-    def handles(side: str):
-        if not bezier:
-            return None
-        zeros = np.zeros((K, 2))
-        return np.stack([getattr(c, side) if getattr(c, side) is not None else zeros for c in group])
-    return fcurve_eval.CurveSet(
-        x=group[0].co[:, 0], y=np.stack([c.co[:, 1] for c in group]),
-        interpolation=np.stack([c.codes for c in group]),
-        linear_extrapolation=np.array([c.linear_extrapolation for c in group]),
-        handle_left=handles("handle_left"), handle_right=handles("handle_right"))
+
+def _curve_set(curves: _Curves, rows: np.ndarray, x: np.ndarray) -> fcurve_eval.CurveSet:
+    """Everything fcurve_eval needs between or beyond keys: interpolation, and handles of Bezier keys."""
+    K = len(x)
+    keys = curves.starts[rows][:, None] + np.arange(K)[None, :]
+    curve_set = fcurve_eval.CurveSet(x=x, y=curves.co[keys, 1].astype(np.float64), interpolation=None,
+                                     linear_extrapolation=curves.linear_extrapolation[rows])
+    _read_interpolation(curves, rows, curve_set)
+    return curve_set
+
+
+def _read_interpolation(curves: _Curves, group: np.ndarray, curve_set: fcurve_eval.CurveSet) -> None:
+    """Each key's interpolation, and the handles of curves with Bezier keys."""
+    K = len(curve_set.x)
+    raw = np.empty((len(group), K), dtype=np.int32)
+    for r, c in enumerate(group):
+        curves.keys[c].foreach_get("interpolation", raw[r])
+    codes = _interpolation_codes(curves.keys[group[0]], raw)
+    if codes.min() < 0:
+        raise Ineligible("an F-curve uses easing interpolation")
+    curve_set.interpolation = codes
+    bezier = np.nonzero(np.any(codes == fcurve_eval.BEZIER, axis=1))[0]
+    if len(bezier):
+        curve_set.handle_left, curve_set.handle_right = np.zeros((len(group), K, 2)), np.zeros((len(group), K, 2))
+        buf = np.empty(2 * K, dtype=np.float32)
+        for r in bezier:
+            for side, array in (("handle_left", curve_set.handle_left), ("handle_right", curve_set.handle_right)):
+                curves.keys[group[r]].foreach_get(side, buf)
+                array[r] = buf.reshape(K, 2)

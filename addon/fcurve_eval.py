@@ -29,10 +29,25 @@ class CurveSet:
 
     x: np.ndarray                   # (K,) key frames, ascending
     y: np.ndarray                   # (C, K) key values
-    interpolation: np.ndarray       # (C, K) CONSTANT / LINEAR / BEZIER, from each key to the next
+    interpolation: np.ndarray | None  # (C, K) CONSTANT / LINEAR / BEZIER from each key on; None: sampled on keys only
     linear_extrapolation: np.ndarray  # (C,) bool: F-curve extrapolation 'LINEAR' (else 'CONSTANT')
     handle_left: np.ndarray | None = None   # (C, K, 2), needed where any key is BEZIER
     handle_right: np.ndarray | None = None  # (C, K, 2)
+
+
+def key_hits(x: np.ndarray, t: np.ndarray) -> np.ndarray | None:
+    """The key each time lands on, where Blender returns that key's value whatever the interpolation;
+    None if some time falls between keys or beyond the end keys (extrapolation)."""
+    K = len(x)
+    if K == 1:
+        return np.zeros(len(t), dtype=np.intp) if np.all(t == x[0]) else None
+    prev = np.clip(np.searchsorted(x, t, side="right") - 1, 0, K - 2)
+    near_prev = t - x[prev] <= KEY_THRESHOLD
+    near_next = x[prev + 1] - t <= KEY_THRESHOLD
+    inside = (t > x[0]) & (t < x[-1])
+    if not np.all((inside & (near_prev | near_next)) | (t == x[0]) | (t == x[-1])):
+        return None
+    return np.where(near_prev, prev, prev + 1)
 
 
 def evaluate(curves: CurveSet, t: np.ndarray) -> np.ndarray:
@@ -40,11 +55,16 @@ def evaluate(curves: CurveSet, t: np.ndarray) -> np.ndarray:
     x, y, ipo = curves.x, curves.y, curves.interpolation
     t = np.asarray(t, dtype=np.float64)
     C, K = y.shape
-    out = np.empty((C, len(t)))
     if K == 0:
         raise UnsupportedCurve("a curve without keys")
+    if ipo is None:
+        hits = key_hits(x, t)
+        if hits is None:
+            raise UnsupportedCurve("times between keys need the keys' interpolation")
+        return y[:, hits].astype(np.float64)
     if np.any(ipo > BEZIER) or np.any(ipo < 0):
         raise UnsupportedCurve("easing interpolation")
+    out = np.empty((C, len(t)))
     before = t <= x[0]
     after = ~before & (t >= x[-1])
     inside = ~(before | after)

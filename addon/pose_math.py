@@ -3,7 +3,9 @@
 ``BKE_pchan_to_mat4``: basis = [R @ diag(scale), location], where a connected
 bone ignores its location; ``BKE_armature_mat_bone_to_pose`` with full
 inheritance: pose = parent pose @ inv(parent rest) @ rest @ basis.
-Arrays are bones-major, (nb, F, ...), so that a bone's frames are contiguous.
+Arrays are bones-major, (nb, F, ...), and the work runs bone by bone: a
+bone's frames then stay in cache between the steps (a whole rig's 4x4
+matrices do not).
 """
 from __future__ import annotations
 
@@ -16,7 +18,7 @@ from .rotations import EULER_ORDERS, axis_angle_to_matrix, euler_to_matrix, pose
 
 @dataclass
 class PoseChannels:
-    """Every bone's transform channels per frame, (nb, F, size)."""
+    """Every bone's transform channels per frame, (nb, F, size); unanimated ones may be read-only broadcasts."""
 
     location: np.ndarray     # (nb, F, 3)
     euler: np.ndarray        # (nb, F, 3)
@@ -24,38 +26,47 @@ class PoseChannels:
     axis_angle: np.ndarray   # (nb, F, 4) angle, x, y, z
     scale: np.ndarray        # (nb, F, 3)
 
+    def writable(self, name: str) -> np.ndarray:
+        """The channel array ``name``, copied first if it is a broadcast."""
+        array = getattr(self, name)
+        if not array.flags.writeable:
+            array = np.array(array)
+            setattr(self, name, array)
+        return array
 
-def basis_matrices(ch: PoseChannels, modes: tuple[str, ...], connected: np.ndarray) -> np.ndarray:
-    """pose_bone.matrix_basis (nb, F, 4, 4) from the channels in each bone's rotation mode."""
-    nb, F = ch.location.shape[:2]
-    out = np.zeros((nb, F, 4, 4))
-    modes_arr = np.array(modes)
-    for mode in set(modes):
-        sel = np.nonzero(modes_arr == mode)[0]
-        if mode in EULER_ORDERS:
-            rot = euler_to_matrix(ch.euler[sel], mode)
-        elif mode == "AXIS_ANGLE":
-            rot = axis_angle_to_matrix(ch.axis_angle[sel])
-        elif mode == "QUATERNION":
-            rot = pose_quat_to_matrix(ch.quaternion[sel])
-        else:
-            raise ValueError(f"unknown rotation mode {mode!r}")
-        out[sel, :, :3, :3] = rot
-    if np.any(ch.scale != 1.0):
-        out[..., :3, :3] *= ch.scale[:, :, None, :]
-    out[..., :3, 3] = ch.location
-    out[np.asarray(connected, dtype=bool), :, :3, 3] = 0.0
-    out[..., 3, 3] = 1.0
+
+def basis_matrix(ch: PoseChannels, b: int, mode: str, connected: bool, out: np.ndarray) -> np.ndarray:
+    """pose_bone.matrix_basis of bone ``b`` over all frames into ``out`` (F, 4, 4)."""
+    rot = out[:, :3, :3]
+    if mode in EULER_ORDERS:
+        euler_to_matrix(ch.euler[b], mode, out=rot)
+    elif mode == "AXIS_ANGLE":
+        rot[...] = axis_angle_to_matrix(ch.axis_angle[b])
+    elif mode == "QUATERNION":
+        rot[...] = pose_quat_to_matrix(ch.quaternion[b])
+    else:
+        raise ValueError(f"unknown rotation mode {mode!r}")
+    scale = ch.scale[b]
+    if np.any(scale != 1.0):
+        rot *= scale[:, None, :]
+    out[:, :3, 3] = 0.0 if connected else ch.location[b]
+    out[:, 3, :3] = 0.0
+    out[:, 3, 3] = 1.0
     return out
 
 
-def forward_kinematics(rest_local: np.ndarray, parents: np.ndarray, basis: np.ndarray) -> np.ndarray:
+def pose_matrices(rest_local: np.ndarray, parents, modes: tuple[str, ...], connected, ch: PoseChannels) -> np.ndarray:
     """Armature-space pose matrices (nb, F, 4, 4); bones come parents first, ``parents`` -1 at roots."""
+    nb, F = ch.euler.shape[:2]
     inv_rest = np.linalg.inv(rest_local)
-    pose = np.empty_like(basis)
+    pose = np.empty((nb, F, 4, 4))
+    basis = np.empty((F, 4, 4))
     for b, p in enumerate(parents):
+        basis_matrix(ch, b, modes[b], bool(connected[b]), basis)
         if p < 0:
-            pose[b] = rest_local[b] @ basis[b]
+            np.matmul(rest_local[b], basis, out=pose[b])
         else:
-            pose[b] = pose[p] @ ((inv_rest[p] @ rest_local[b]) @ basis[b])
+            # parent pose @ rest offset is one plain matrix product over all frames' rows
+            offset = inv_rest[p] @ rest_local[b]
+            np.matmul((pose[p].reshape(-1, 4) @ offset).reshape(F, 4, 4), basis, out=pose[b])
     return pose

@@ -140,7 +140,7 @@ def sample_rig(scene, obj, frame_start: int, frame_end: int, method: str = "auto
     sim = _simulated_bones(bones, parents, pose)
     keep = np.array(sim)
     rest_world = objm[0] @ rest_local[keep]
-    world = objm[:, None] @ pose[:, keep]
+    world_rot, world_heads = _world_frames(objm, pose[:, keep], scale)
     full = Skeleton(
         names=names, parents=np.array(parents), heads=np.zeros((nb, 3)), tails=np.zeros((nb, 3)),
         rest_rotations=np.repeat(np.eye(3)[None], nb, axis=0))
@@ -157,10 +157,19 @@ def sample_rig(scene, obj, frame_start: int, frame_end: int, method: str = "auto
         rotation_modes=tuple(obj.pose.bones[n].rotation_mode for n in names), frames=frames.astype(float),
         fps=scene.render.fps / scene.render.fps_base, object_matrices=objm, pose_matrices=pose,
         pose_euler=track.pose_euler, pose_quat=track.pose_quat,
-        sim_bones=keep, skeleton=skeleton, world_rot=world[:, :, :3, :3] / scale,
-        world_heads=world[:, :, :3, 3], frame_start=int(frame_start), frame_end=int(frame_end), scale=scale,
+        sim_bones=keep, skeleton=skeleton, world_rot=world_rot,
+        world_heads=world_heads, frame_start=int(frame_start), frame_end=int(frame_end), scale=scale,
         sampler=sampler,
     )
+
+
+def _world_frames(objm: np.ndarray, pose: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """World rotations without the object scale (F, n, 3, 3) and heads (F, n, 3) of armature-space ``pose``."""
+    if np.all(objm == objm[0]):  # a still object: one matrix for every frame
+        rot = objm[0, :3, :3]
+        return (rot / scale) @ pose[..., :3, :3], pose[..., :3, 3] @ rot.T + objm[0, :3, 3]
+    world = objm[:, None] @ pose
+    return world[..., :3, :3] / scale, world[..., :3, 3].copy()
 
 
 def _sample_by_frame_set(scene, obj, names: tuple[str, ...], frames: np.ndarray) -> fast_sample.PoseTrack:

@@ -38,18 +38,17 @@ def euler_compatible(e: np.ndarray, ref: np.ndarray, order: str) -> np.ndarray:
     Considers the flipped solution (a+pi, pi-b, c+pi) and 2*pi wraps, so that
     baked channels blend smoothly with the original ones on the NLA.
     """
-    i, j, k = (_AXIS[c] for c in order)
-    flipped = e.copy()
-    flipped[..., i] += np.pi
-    flipped[..., j] = np.pi - e[..., j]
-    flipped[..., k] += np.pi
+    j = _AXIS[order[1]]
+    sign, shift = np.ones(3), np.full(3, np.pi)
+    sign[j] = -1.0
+    two_pi = 2 * np.pi
     best = []
-    for cand in (e, flipped):
-        cand = cand + 2 * np.pi * np.round((ref - cand) / (2 * np.pi))
-        best.append(cand)
-    d0 = np.abs(best[0] - ref).sum(axis=-1, keepdims=True)
-    d1 = np.abs(best[1] - ref).sum(axis=-1, keepdims=True)
-    return np.where(d1 < d0, best[1], best[0])
+    for cand in (e, e * sign + shift):
+        best.append(cand + two_pi * np.round((ref - cand) / two_pi))
+    ones = np.ones(3)
+    d0 = np.abs(best[0] - ref) @ ones
+    d1 = np.abs(best[1] - ref) @ ones
+    return np.where((d1 < d0)[..., None], best[1], best[0])
 
 
 def quat_compatible(q: np.ndarray, ref: np.ndarray) -> np.ndarray:
@@ -69,23 +68,25 @@ def quat_to_axis_angle(q: np.ndarray) -> np.ndarray:
     return np.concatenate([angle[..., None], axis], axis=-1)
 
 
-def euler_to_matrix(e: np.ndarray, order: str) -> np.ndarray:
+def euler_to_matrix(e: np.ndarray, order: str, out: np.ndarray | None = None) -> np.ndarray:
     """Rotations (..., 3, 3) of Blender Euler angles (..., 3) in ``order``: R = R_k(c) R_j(b) R_i(a).
 
     The order's axes relabelled as x, y, z give R = Rz Ry Rx; an odd relabelling mirrors space, which
-    turns every angle around.
+    turns every angle around. ``out`` may be a strided view to fill, e.g. the 3x3 block of 4x4 matrices.
     """
     i, j, k = (_AXIS[c] for c in order)
     sign = 1.0 if (j - i) % 3 == 1 else -1.0
-    a, b, c = sign * e[..., i], sign * e[..., j], sign * e[..., k]
-    ca, sa, cb, sb, cc, sc = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
-    m = np.empty(e.shape[:-1] + (3, 3))
+    cos, sin = np.cos(e), np.sin(e) * sign
+    ca, cb, cc = cos[..., i], cos[..., j], cos[..., k]
+    sa, sb, sc = sin[..., i], sin[..., j], sin[..., k]
+    m = np.empty(e.shape[:-1] + (3, 3)) if out is None else out
+    ccsb, scsb = cc * sb, sc * sb
     m[..., i, i] = cc * cb
-    m[..., i, j] = cc * sb * sa - sc * ca
-    m[..., i, k] = cc * sb * ca + sc * sa
+    m[..., i, j] = ccsb * sa - sc * ca
+    m[..., i, k] = ccsb * ca + sc * sa
     m[..., j, i] = sc * cb
-    m[..., j, j] = sc * sb * sa + cc * ca
-    m[..., j, k] = sc * sb * ca - cc * sa
+    m[..., j, j] = scsb * sa + cc * ca
+    m[..., j, k] = scsb * ca - cc * sa
     m[..., k, i] = -sb
     m[..., k, j] = cb * sa
     m[..., k, k] = cb * ca

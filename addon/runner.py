@@ -260,12 +260,15 @@ def _sample_without_previous_bake(scene, obj, frame_start: int, frame_end: int) 
     muted = track.mute if track is not None else None
     if track is not None:
         track.mute = True
+    samples = None
     try:
-        return rig.sample_rig(scene, obj, frame_start, frame_end)
+        samples = rig.sample_rig(scene, obj, frame_start, frame_end)
+        return samples
     finally:
         if track is not None:
             track.mute = muted
-            scene.frame_set(scene.frame_current, subframe=scene.frame_subframe)
+            if samples is None or samples.sampler == "frame_set":  # the scene was evaluated with it muted
+                scene.frame_set(scene.frame_current, subframe=scene.frame_subframe)
 
 
 def simulate(scene, obj, frame_start: int, frame_end: int, settings: SimSettings,
