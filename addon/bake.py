@@ -53,8 +53,8 @@ def _frame_index(rig: RigSamples, frames: np.ndarray):
 
 def simulated_basis(rig: RigSamples, frames: np.ndarray, sim_heads: np.ndarray,
                     sim_rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """matrix_basis rotations (n, F, 3, 3), bones-major, of the simulated bones and the simulated root's
-    location (F, 3).
+    """matrix_basis rotations, any bone scale dropped, (n, F, 3, 3) bones-major, of the simulated bones and
+    the simulated root's location (F, 3).
 
     basis = inv(inv(parent rest) @ rest) @ inv(parent pose) @ pose. Between two simulated bones the
     object matrix cancels and the parent's world rotation inverts by transposing; only bones under an
@@ -66,6 +66,9 @@ def simulated_basis(rig: RigSamples, frames: np.ndarray, sim_heads: np.ndarray,
     parents = rig.bone_parents[sim]
     rest_parent = np.where((parents < 0)[:, None, None], np.eye(4), rig.rest_local[np.maximum(parents, 0)])
     rest_to_parent = np.linalg.inv(rig.rest_local[sim]) @ rest_parent  # (n, 4, 4), constant
+    # Rest offsets are rotations up to float32 noise; made exact, products with them need no normalising.
+    u, _, vt = np.linalg.svd(rest_to_parent[:, :3, :3])
+    rest_turn = u @ vt
     F = len(sim_rot)
     rot = np.empty((len(sim), F, 3, 3))
     root_loc = np.zeros((F, 3))
@@ -73,13 +76,13 @@ def simulated_basis(rig: RigSamples, frames: np.ndarray, sim_heads: np.ndarray,
     for n, p in enumerate(parents):
         if p in slot:
             # (R_parent @ Q^T)^T @ R = Q @ R_parent^T @ R; the constant product runs over all frames' rows at once
-            turned = (sim_rot[:, slot[int(p)]].reshape(-1, 3) @ rest_to_parent[n, :3, :3].T).reshape(F, 3, 3)
+            turned = (sim_rot[:, slot[int(p)]].reshape(-1, 3) @ rest_turn[n].T).reshape(F, 3, 3)
             np.matmul(np.swapaxes(turned, -1, -2), sim_rot[:, n], out=rot[n])
             continue
         pose = affine_inverse(rig.object_matrices[idx]) @ _world(rig, sim_heads[:, n], sim_rot[:, n])
         parent = unsimulated_pose(int(p)) if p >= 0 else np.eye(4)
         basis = rest_to_parent[n] @ affine_inverse(parent) @ pose
-        rot[n] = basis[:, :3, :3]
+        rot[n] = basis[:, :3, :3] / np.sqrt(np.einsum("fij,fij->fj", basis[:, :3, :3], basis[:, :3, :3]))[:, None]
         if n == 0:
             root_loc = basis[:, :3, 3]
     return rot, root_loc
@@ -139,7 +142,7 @@ def channels_for(rig: RigSamples, frames: np.ndarray, rot: np.ndarray, root_loc:
         while end < min(n + BLOCK, len(modes)) and modes[end] == modes[n]:
             end += 1
         bones, mode = rig.sim_bones[n:end], modes[n]
-        r = rot[n:end] / np.sqrt(np.einsum("...ij,...ij->...j", rot[n:end], rot[n:end]))[..., None, :]  # no scale
+        r = rot[n:end]
         if mode in EULER_ORDERS:
             # The original channels' own branch (Euler wraps, quaternion sign), so both blend smoothly.
             v = euler_compatible(matrix_to_euler(r, mode), np.swapaxes(euler_ref[:, bones], 0, 1), mode)

@@ -38,17 +38,28 @@ def euler_compatible(e: np.ndarray, ref: np.ndarray, order: str) -> np.ndarray:
     Considers the flipped solution (a+pi, pi-b, c+pi) and 2*pi wraps, so that
     baked channels blend smoothly with the original ones on the NLA.
     """
-    j = _AXIS[order[1]]
-    sign, shift = np.ones(3), np.full(3, np.pi)
-    sign[j] = -1.0
+    e, ref = np.asarray(e, dtype=float), np.asarray(ref, dtype=float)
+    best = _wrapped_to(e, ref)
+    dist = np.abs(best - ref)
+    dist = dist[..., 0] + dist[..., 1] + dist[..., 2]
+    # Each wrapped angle is within pi of ref, so the flipped triple's first and last angles are pi - that
+    # away: it is at least 2 pi - dist off and can only be nearer where dist >= pi.
+    far = dist >= np.pi
+    if np.any(far):
+        j = _AXIS[order[1]]
+        e_far, ref_far = e[far], ref[far]
+        flipped = e_far + np.pi
+        flipped[..., j] = np.pi - e_far[..., j]
+        flipped = _wrapped_to(flipped, ref_far)
+        nearer = (np.abs(flipped - ref_far).sum(axis=-1) < dist[far])[..., None]
+        best[far] = np.where(nearer, flipped, best[far])
+    return best
+
+
+def _wrapped_to(e: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """``e`` shifted by whole turns, per angle, to the turn nearest ``ref``."""
     two_pi = 2 * np.pi
-    best = []
-    for cand in (e, e * sign + shift):
-        best.append(cand + two_pi * np.round((ref - cand) / two_pi))
-    ones = np.ones(3)
-    d0 = np.abs(best[0] - ref) @ ones
-    d1 = np.abs(best[1] - ref) @ ones
-    return np.where((d1 < d0)[..., None], best[1], best[0])
+    return e + two_pi * np.rint((ref - e) / two_pi)
 
 
 def quat_compatible(q: np.ndarray, ref: np.ndarray) -> np.ndarray:

@@ -81,19 +81,20 @@ def from_matrix(m: np.ndarray) -> np.ndarray:
 
 
 def to_matrix(q: np.ndarray) -> np.ndarray:
-    q = normalize(np.asarray(q, dtype=float))
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    m = np.empty(q.shape[:-1] + (3, 3))
-    m[..., 0, 0] = 1 - 2 * (y * y + z * z)
-    m[..., 0, 1] = 2 * (x * y - z * w)
-    m[..., 0, 2] = 2 * (x * z + y * w)
-    m[..., 1, 0] = 2 * (x * y + z * w)
-    m[..., 1, 1] = 1 - 2 * (x * x + z * z)
-    m[..., 1, 2] = 2 * (y * z - x * w)
-    m[..., 2, 0] = 2 * (x * z - y * w)
-    m[..., 2, 1] = 2 * (y * z + x * w)
-    m[..., 2, 2] = 1 - 2 * (x * x + y * y)
-    return m
+    q = np.asarray(q, dtype=float)
+    # Component rows, not (..., 4) rows: each product then streams through memory once.
+    w, x, y, z = np.ascontiguousarray(np.moveaxis(q, -1, 0)) / np.sqrt(np.einsum("...i,...i->...", q, q))
+    m = np.empty((9,) + q.shape[:-1])
+    m[0] = 1 - 2 * (y * y + z * z)
+    m[1] = 2 * (x * y - z * w)
+    m[2] = 2 * (x * z + y * w)
+    m[3] = 2 * (x * y + z * w)
+    m[4] = 1 - 2 * (x * x + z * z)
+    m[5] = 2 * (y * z - x * w)
+    m[6] = 2 * (x * z - y * w)
+    m[7] = 2 * (y * z + x * w)
+    m[8] = 1 - 2 * (x * x + y * y)
+    return np.ascontiguousarray(np.moveaxis(m, 0, -1)).reshape(q.shape[:-1] + (3, 3))
 
 
 def log(q: np.ndarray) -> np.ndarray:
@@ -119,7 +120,7 @@ def exp(r: np.ndarray) -> np.ndarray:
 def slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray | float) -> np.ndarray:
     """Spherical interpolation, shortest path; t broadcasts over leading axes."""
     a, b, t = np.asarray(a, dtype=float), np.asarray(b, dtype=float), np.asarray(t, dtype=float)
-    dot = np.sum(a * b, axis=-1)
+    dot = np.einsum("...i,...i->...", a, b)
     sign = np.where(dot < 0.0, -1.0, 1.0)
     half = np.arccos(np.clip(dot * sign, 0.0, 1.0))  # half the angle between the rotations
     sin = np.sin(half)
@@ -127,7 +128,8 @@ def slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray | float) -> np.ndarray:
     safe = np.where(near, 1.0, sin)
     wa = np.where(near, 1.0 - t, np.sin((1.0 - t) * half) / safe)
     wb = np.where(near, t, np.sin(t * half) / safe) * sign
-    return normalize(wa[..., None] * a + wb[..., None] * b)
+    q = wa[..., None] * a + wb[..., None] * b
+    return q / np.sqrt(np.einsum("...i,...i->...", q, q))[..., None]
 
 
 def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
