@@ -216,7 +216,10 @@ def _apply_curves(channels: pose_math.PoseChannels, curves: _Curves | None, time
         if hits is not None:  # every frame on a key: its value, whatever the interpolation
             values = curves.co[curves.starts[rows][:, None] + hits[None, :], 1].astype(np.float64)
         else:
-            values = fcurve_eval.evaluate(_curve_set(curves, rows, x), times)
+            try:
+                values = fcurve_eval.evaluate(_curve_set(curves, rows, x), times)
+            except fcurve_eval.UnsupportedCurve as ex:
+                raise Ineligible(str(ex)) from None
         for channel, name in field.items():
             mine = [r for r, c in enumerate(rows) if curves.channel[c] == channel]
             if mine:
