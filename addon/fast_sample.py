@@ -242,8 +242,8 @@ def _same_key_frames(curves: _Curves, rows: np.ndarray) -> list[tuple[np.ndarray
         group = same[np.all(frames == x_all[a:a + K][None, :], axis=1)]
         todo = np.setdiff1d(todo, group, assume_unique=True)
         x = x_all[a:a + K].astype(np.float64)
-        if K > 1 and np.any(np.diff(x) < 0):
-            raise Ineligible("keys out of order")
+        if K > 1 and np.any(np.diff(x) <= 0):
+            raise Ineligible("keys out of order or on top of each other")
         out.append((group, x))
     return out
 

@@ -1,6 +1,8 @@
 """Rotation-channel conversions for baking, vectorised over frames and bones."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..sim import quat
@@ -39,6 +41,8 @@ def euler_compatible(e: np.ndarray, ref: np.ndarray, order: str) -> np.ndarray:
     baked channels blend smoothly with the original ones on the NLA.
     """
     e, ref = np.asarray(e, dtype=float), np.asarray(ref, dtype=float)
+    if e.ndim == 1:  # one triple (frame-by-frame callers): plain floats beat numpy's per-call overhead
+        return np.array(_compatible_triple([float(a) for a in e], [float(r) for r in ref], _AXIS[order[1]]))
     best = _wrapped_to(e, ref)
     dist = np.abs(best - ref)
     dist = dist[..., 0] + dist[..., 1] + dist[..., 2]
@@ -53,6 +57,19 @@ def euler_compatible(e: np.ndarray, ref: np.ndarray, order: str) -> np.ndarray:
         flipped = _wrapped_to(flipped, ref_far)
         nearer = (np.abs(flipped - ref_far).sum(axis=-1) < dist[far])[..., None]
         best[far] = np.where(nearer, flipped, best[far])
+    return best
+
+
+def _compatible_triple(e: list[float], ref: list[float], j: int) -> list[float]:
+    two_pi = 2 * math.pi
+    best = [a + two_pi * round((r - a) / two_pi) for a, r in zip(e, ref)]
+    dist = sum(abs(b - r) for b, r in zip(best, ref))
+    if dist >= math.pi:
+        flipped = [a + math.pi for a in e]
+        flipped[j] = math.pi - e[j]
+        flipped = [a + two_pi * round((r - a) / two_pi) for a, r in zip(flipped, ref)]
+        if sum(abs(b - r) for b, r in zip(flipped, ref)) < dist:
+            return flipped
     return best
 
 

@@ -199,6 +199,24 @@ def test_keyed_rig_on_a_pushed_down_strip(keyed_rig, addon):
     assert_same_samples(fast, slow)
 
 
+def test_active_action_over_muted_tracks(keyed_rig, addon):
+    """With NLA tracks present (all muted) Blender plays the active action through the NLA."""
+    rig, aio = addon.addon.rig, addon.addon.action_io
+    scene, obj = keyed_rig("ZXY")
+    obj.pose.bones["leg"].scale = (1.3, 0.9, 1.1)  # unkeyed by the active action, keyed on the muted track
+    frames = np.arange(-3, 37, dtype=float)
+    other = aio.new_baked_action(obj, "Other", frames, [
+        aio.Channel('pose.bones["leg"].scale', i, "leg", np.full(len(frames), 2.0)) for i in range(3)] + [
+        aio.Channel('pose.bones["arm"].rotation_euler', i, "arm", np.full(len(frames), 0.5)) for i in range(3)])
+    track = obj.animation_data.nla_tracks.new()
+    aio.add_strip(track, other, obj, -3, "other")
+    track.mute = True
+    fast, slow = both(rig, scene, obj, -3, 36)
+    assert_same_samples(fast, slow)
+    leg = slow.bone_names.index("leg")
+    np.testing.assert_allclose(np.linalg.norm(slow.pose_matrices[:, leg, :3, 0], axis=1), 1.3, atol=1e-5)
+
+
 def _with_bone_constraint(obj):
     c = obj.pose.bones["arm"].constraints.new("LIMIT_ROTATION")
     c.use_limit_x, c.max_x = True, 0.1

@@ -75,7 +75,8 @@ def bench_clip(bpy, mod, label: str, bvh: Path, scale: float, seconds: float, fp
     print(f"  real-time factor                {duration / t['simulate']:6.1f} x")
     print(f"  build / simulate                {t['build'] / t['simulate']:6.2f}")
     print(f"  {summary.report}")
-    print("  seconds: " + ", ".join(f"{k} {v:.3f}" for k, v in t.items()) + f", raw {raw:.3f}")
+    print("  seconds: " + ", ".join(f"{k} {v:.3f}" for k, v in t.items()) + f", raw {raw:.3f}"
+          + f"; sampled by {job.rig.sampler}")
 
 
 def bench_scene(bpy, mod, work: Path, seconds: float = 10.0, boxes: int = 20) -> None:
