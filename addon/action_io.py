@@ -25,6 +25,7 @@ __all__ = [
     "new_baked_action",
     "action_slot_for",
     "iter_fcurves",
+    "evaluated_fcurves",
     "action_fingerprint",
     "add_strip",
     "push_active_action_down",
@@ -138,6 +139,37 @@ def iter_fcurves(action: bpy.types.Action) -> List[bpy.types.FCurve]:
     return [fc for _, fc in _iter_fcurves_with_slot(action)]
 
 
+def evaluated_fcurves(action: bpy.types.Action, slot) -> Optional[List[bpy.types.FCurve]]:
+    """The F-curves Blender evaluates for ``slot`` of ``action`` (every one on legacy Blender).
+
+    None where more than one plain keyframe layer/strip would take part
+    (layer influence or mix modes) or a slotted action has no slot to play.
+    """
+    if not _is_slotted(action):
+        return list(action.fcurves)
+    if slot is None:
+        return None
+    if len(action.layers) == 0:
+        return []
+    if len(action.layers) != 1 or len(action.layers[0].strips) != 1:
+        return None
+    layer = action.layers[0]
+    if getattr(layer, "influence", 1.0) != 1.0 or getattr(layer, "mix_mode", "REPLACE") != "REPLACE":
+        return None
+    strip = layer.strips[0]
+    if getattr(strip, "type", "KEYFRAME") != "KEYFRAME":
+        return None
+    if hasattr(strip, "channelbag"):
+        # Not strip.channelbags: items reached by iterating carry a longer RNA ancestry, which makes every
+        # later foreach_get on their keys several times slower (seen on 5.0.1).
+        bag = strip.channelbag(slot)
+        return list(bag.fcurves) if bag is not None else []
+    for bag in getattr(strip, "channelbags", ()):
+        if bag.slot is not None and bag.slot.identifier == slot.identifier:
+            return list(bag.fcurves)
+    return []
+
+
 def _fcurve_container(action: bpy.types.Action, obj: bpy.types.ID):
     """Return ``(fcurves collection, groups collection)`` to write into."""
     if not _is_slotted(action):
@@ -161,7 +193,6 @@ def new_baked_action(
     assigned to ``obj`` (callers put it on an NLA strip via ``add_strip``).
     """
     frames = np.asarray(frames, dtype=np.float64).ravel()
-    n = len(frames)
     action = bpy.data.actions.new(name)  # Blender suffixes clashing names
     action.use_fake_user = False
     if "id_root" in action.bl_rna.properties:  # hasattr would read the unset enum and warn
@@ -175,6 +206,7 @@ def new_baked_action(
 def _write_channels(fcurves, groups, frames: np.ndarray, channels: List[Channel]) -> None:
     n = len(frames)
     interp = np.full(n, _linear_enum_value(), dtype=np.int32)
+    co_ui = "co_ui" in bpy.types.Keyframe.bl_rna.properties  # Blender 2.90+
     co = np.empty(2 * n, dtype=np.float32)
     co[0::2] = frames
     for ch in channels:
@@ -190,11 +222,18 @@ def _write_channels(fcurves, groups, frames: np.ndarray, channels: List[Channel]
             # differently named group kwarg of fcurves.new().
             grp = groups.get(ch.group) or groups.new(ch.group)
             fc.group = grp
-        fc.keyframe_points.add(n)
+        keys = fc.keyframe_points
+        keys.add(n)
         co[1::2] = values
-        fc.keyframe_points.foreach_set("co", co)
-        fc.keyframe_points.foreach_set("interpolation", interp)
-        fc.update()
+        if co_ui:
+            # Linear keys never use their handles (changing the interpolation recomputes them), so instead of
+            # a handle pass per curve, as costly as the keys themselves, co_ui just moves them onto the key.
+            keys.foreach_set("co_ui", co)
+        else:
+            keys.foreach_set("co", co)
+        keys.foreach_set("interpolation", interp)
+        if not co_ui:
+            fc.update()
 
 
 def replace_channels(

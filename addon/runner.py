@@ -148,9 +148,8 @@ def character_channels(samples: rig.RigSamples, run) -> tuple[np.ndarray, list]:
     """(frames, F-curve channels) of a simulated run, for ``bake_character``."""
     frames = np.arange(samples.frame_start, samples.frame_end + 1).astype(float)
     heads, rots = run.result.sample(frames)
-    pose = bake.pose_matrices(samples, frames, heads, rots)
-    basis = bake.basis_matrices(samples, pose, samples.sim_bones)
-    return frames, bake.channels_for(samples, frames, basis)
+    rot, root_loc = bake.simulated_basis(samples, frames, heads, rots)
+    return frames, bake.channels_for(samples, frames, rot, root_loc)
 
 
 def next_bake(scene, obj, rig_samples, run, plan, s: SimSettings):
@@ -281,12 +280,14 @@ def _sample_without_previous_bake(scene, obj, frame_start: int, frame_end: int) 
     muted = [t.mute for t in tracks]
     for t in tracks:
         t.mute = True
+    samples = None
     try:
-        return rig.sample_rig(scene, obj, frame_start, frame_end)
+        samples = rig.sample_rig(scene, obj, frame_start, frame_end)
+        return samples
     finally:
         for t, m in zip(tracks, muted):
             t.mute = m
-        if tracks:
+        if tracks and (samples is None or samples.sampler == "frame_set"):  # evaluated with them muted
             scene.frame_set(scene.frame_current, subframe=scene.frame_subframe)
 
 
