@@ -71,6 +71,22 @@ def propagate(err: np.ndarray, derr: np.ndarray, omega: np.ndarray, dt: float) -
     return new_err, new_derr
 
 
+def transition(omega: np.ndarray, dt: float, acceleration: bool = False) -> np.ndarray:
+    """``propagate`` as matrices: (n, 2, 2) taking each row's [e; e'] over dt, in one matmul.
+
+    With ``acceleration`` a third output row gives e'' at the end of the step: (n, 3, 2).
+    """
+    w = np.asarray(omega, dtype=float)
+    decay = np.exp(-w * dt)
+    rows = 3 if acceleration else 2
+    out = np.empty((len(w), rows, 2))
+    out[:, 0, 0], out[:, 0, 1] = (1.0 + w * dt) * decay, dt * decay
+    out[:, 1, 0], out[:, 1, 1] = -w * w * dt * decay, (1.0 - w * dt) * decay
+    if acceleration:  # e'' = -2 w e' - w^2 e
+        out[:, 2] = -2.0 * w[:, None] * out[:, 1] - (w * w)[:, None] * out[:, 0]
+    return out
+
+
 def model_acceleration(err: np.ndarray, derr: np.ndarray, omega: np.ndarray) -> np.ndarray:
     w = np.asarray(omega, dtype=float)
     while w.ndim < err.ndim:
@@ -94,6 +110,8 @@ class AdaptiveServo:
         # gamma = ADAPT_RATE I0 / (w^2 e_ref^2): at an error of REFERENCE_ERROR the estimate moves ADAPT_RATE*w relative.
         self._gain = (ADAPT_RATE / REFERENCE_ERROR ** 2) * self.nominal
         self._load_cap = 0.5 * self.limits[:, None]
+        self._inv_ref2 = 1.0 / REFERENCE_ERROR ** 2
+        self._omega, self._dt = None, None  # the frequencies and step the constants in ``update`` belong to
 
     def gains(self, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return self.inertia * omega * omega, 2.0 * self.inertia * omega
@@ -102,23 +120,56 @@ class AdaptiveServo:
                active: np.ndarray, extra_acc: np.ndarray | None = None) -> None:
         """One Euler step of the adaptation laws; rows where ``active`` is False hold still.
 
-        ``v`` may be None, with ``extra_acc`` given instead: it is then formed here.
+        ``v`` may be None: it is then formed here, plus ``extra_acc`` if given. ``inertia`` is
+        replaced by a new array (so a caller holding the old one can tell what changed).
         """
-        w = omega[:, None]
-        s = de + w * e
-        if v is None:
-            v = extra_acc + w * (de + s)  # = extra + 2 w de + w^2 e
-        w2 = omega * omega
-        size2 = np.einsum("ij,ij->i", s, s) / w2
+        if omega is not self._omega or dt != self._dt:
+            # Per-row constants, kept while the same frequencies come back (every step but the recover
+            # window's). numpy costs more for a Python scalar operand than for a second array.
+            n, dofs = e.shape
+            self._omega, self._dt = omega, dt
+            self._w = np.repeat(np.asarray(omega, dtype=float)[:, None], dofs, axis=1)
+            self._inv_w2 = 1.0 / (omega * omega)
+            self._gain_w2 = self._gain * self._inv_w2
+            self._consts = (np.full(n, DEAD_ZONE), np.zeros(n), np.full(n, 1e-12), np.full(n, self._inv_ref2),
+                            np.ones(n), np.full(n, LEAKAGE), np.full(n, dt), np.ones(dofs))
+        dead_zone, zero, tiny, inv_ref2, one, leakage, dt_n, one_dof = self._consts
+        w = self._w
+        s = w * e
+        s += de                     # filtered error de + w e
+        v = de + s
+        v *= w                      # 2 w de + w^2 e
+        if extra_acc is not None:
+            v += extra_acc
+        size2 = (s * s) @ one_dof
+        size2 *= self._inv_w2
         size = np.sqrt(size2)
         # Dead zone (tracking noise and unmodelled coupling must not pump the gains), then the
-        # normalised gradient (a big transient adapts no faster than REFERENCE_ERROR does).
-        keep = np.maximum(size - DEAD_ZONE, 0.0) / (np.maximum(size, 1e-12) * (1.0 + size2 / REFERENCE_ERROR ** 2))
-        keep *= active
-        step = self._gain * np.einsum("ij,ij->i", v, s) * keep / w2 - LEAKAGE * active * (self.inertia - self.nominal)
-        self.inertia = np.clip(self.inertia + dt * step, self._low, self._high)
+        # normalised gradient (a big transient adapts no faster than REFERENCE_ERROR does):
+        # keep = max(size - DEAD_ZONE, 0) / (max(size, tiny) (1 + size^2 / REFERENCE_ERROR^2)).
+        keep = size - dead_zone
+        np.maximum(keep, zero, keep)
+        norm = size2 * inv_ref2
+        norm += one
+        norm *= np.maximum(size, tiny)
+        keep /= norm
+        # step = active (gamma / w^2 (v.s) keep - LEAKAGE (I^ - I0))
+        step = (v * s) @ one_dof
+        step *= self._gain_w2
+        step *= keep
+        leak = self.inertia - self.nominal
+        leak *= leakage
+        step -= leak
+        step *= active
+        # np.clip costs more than the two bounds on arrays this small.
+        inertia = step * dt_n
+        inertia += self.inertia
+        np.maximum(inertia, self._low, inertia)
+        np.minimum(inertia, self._high, inertia)
+        self.inertia = inertia
         if LOAD_RATE:
             # gamma_d: at that error, d^ builds up the PD torque I0 w^2 e within about 1 / (ADAPT_RATE w).
-            gamma_d = (LOAD_RATE * ADAPT_RATE * dt) * self.nominal * w2 * keep
+            gamma_d = (LOAD_RATE * ADAPT_RATE * dt) * self.nominal * (omega * omega) * (keep * active)
             self.load += gamma_d[:, None] * s - (LEAKAGE * dt) * active[:, None] * self.load
             np.clip(self.load, -self._load_cap, self._load_cap, out=self.load)
+

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import mujoco
@@ -61,6 +61,7 @@ YIELD_LIMB_FORCE_G = 0.05  # contact force on a limb (body weights) that makes i
 YIELD_LIMB = 0.2      # their strength right after it
 MAX_SPEED = 1000.0  # rad/s or m/s in any dof: a hit hand may spin at a few hundred; a blow-up goes far past
 ProgressCallback = Callable[[float], bool]  # fraction done -> keep going?
+_OWN, _OTHER = 1, 8  # contact codes (see Simulation._geom_code): OWN + OTHER is a sum no other pair makes
 
 
 @dataclass
@@ -120,6 +121,7 @@ class Gains:
         self.use_root = bool(settings.use_root_actuator)
         # Limp is limp, but a hint of viscosity keeps a ragdoll from rattling.
         self.kv_floor = 0.5 * self.inertia
+        self.kv_floor_dof = self.kv_floor.repeat(3)
 
 
 class Simulation:
@@ -150,8 +152,14 @@ class Simulation:
         self.body_quat = np.zeros((K + 1, n, 4))
         self._mq = np.zeros(self.model.nv)
         self.targets = IntervalTargets.from_reference(reference, humanoid)
-        # Reference-model errors (model minus capture), one row per joint, then root linear and angular.
-        self.eps, self.deps = np.zeros((nj + 2, 3)), np.zeros((nj + 2, 3))
+        # Reference-model errors (model minus capture), one row per joint, then root linear and angular:
+        # eps and deps are views of one (rows, 2, 3) state that a matrix per row steps exactly.
+        self._nj = nj
+        self._model_state = np.zeros((nj + 2, 2, 3))
+        self.eps, self.deps = self._model_state[:, 0], self._model_state[:, 1]
+        self._model_step = mrac.transition(self.gains.omega_all, reference.dt)
+        # Held over interval k, the model is read at its middle: error, rate and acceleration at dt / 2.
+        self._model_mid = mrac.transition(self.gains.omega_all, 0.5 * reference.dt, acceleration=True)
         self._zeros = np.zeros((nj + 2, 3))
         self._model_zero = True  # the model is the capture itself: skip its arithmetic
         self.servo = mrac.AdaptiveServo(np.concatenate([self.gains.inertia, self.gains.root_inertia]),
@@ -183,8 +191,10 @@ class Simulation:
         self._strength_changed = np.ones(K + 1, dtype=bool)
         self._strength_changed[1:] = np.any(self._s_joint[1:] != self._s_joint[:-1], axis=1)
         self._gains_dirty = True
+        self._coeffs = None
         self._kcache = None
         self._e_all, self._de_all = np.zeros((nj + 2, 3)), np.zeros((nj + 2, 3))
+        self._active = np.zeros(nj + 2, dtype=bool)
         self._mj_dirty = True
         self._clamped_last = False
         self._hit_bodies: list[int] = []
@@ -193,8 +203,9 @@ class Simulation:
         self._floor_geom = np.zeros(self.model.ngeom, dtype=bool)
         if humanoid.floor_geom >= 0:
             self._floor_geom[humanoid.floor_geom] = True
-        self._force6 = np.zeros(6)
-        self._geom_class = np.where(self._own_geom, 1, np.where(self._floor_geom, 2, 0)).astype(np.int8)
+        # Per geom: this figure OWN, the floor 0, anything else OTHER; a contact's two codes add up to
+        # OWN + OTHER only between this figure and something it can be blocked by.
+        self._geom_code = np.where(self._own_geom, _OWN, np.where(self._floor_geom, 0, _OTHER)).astype(np.int8)
         # Alone on the capture's floor there is nothing to hit or fall off: skip the checks.
         self._in_scene = bool((~self._own_geom & ~self._floor_geom).any())
         self._yield = 1.0
@@ -209,11 +220,14 @@ class Simulation:
         self._support_gap = None
         self._ray_geom = np.zeros(1, dtype=np.int32)
         self._joint_yield = np.ones(nj)
+        self._limb_yielding = False  # some joint's yield is below 1 (it is exactly 1 otherwise)
         self._was_yielding = False
+        # Strong enough to be held up, per step: a weaker figure is let fall anyway.
+        self._strong = (self._s_root >= 0.5) & ~self._weak.all(axis=1)
         self._joint_yield_decay = np.exp(-self.gains.omega * reference.dt / 2.0)
         self._limb_yield_force = YIELD_LIMB_FORCE_G * 9.81 * humanoid.total_mass
         self._q_target, self._q_conj = np.zeros(4), np.zeros(4)
-        self._v_local, self._ctrl, self._root_err = np.zeros(3), np.zeros(6), np.zeros((2, 3))
+        self._v_local, self._root_err = np.zeros(3), np.zeros((2, 3))
         self._root_derr = np.zeros((2, 3))
         self._lead6 = np.zeros(6)
         self._root_key = None
@@ -264,11 +278,10 @@ class Simulation:
         self._record(self.k)
 
     def _record(self, k: int) -> None:
-        d = self.data
-        self.qpos[k] = d.qpos
-        self.qvel[k] = d.qvel
-        self.body_pos[k] = d.xpos[self._bodies]
-        self.body_quat[k] = d.xquat[self._bodies]
+        self.qpos[k] = self._d_qpos
+        self.qvel[k] = self._d_qvel
+        self.body_pos[k] = self._body_xpos()
+        self.body_quat[k] = self._body_xquat()
 
     def _expected_time(self, k: int) -> float:
         return self._time0 + (k * self.h.substeps - 0.5) * self.model.opt.timestep
@@ -279,7 +292,7 @@ class Simulation:
         r, d, h = self.ref, self.data, self.h
         nj = len(rows)
         if rows.any():
-            q_now, w_now = self._joint_qpos(), self._joint_qvel()
+            q_now, w_now = self._joint_qpos().reshape(nj, 4), self._joint_qvel().reshape(nj, 3)
             self.eps[:nj][rows] = _log_relative(r.joint_quats[k][rows], q_now[rows])
             self.deps[:nj][rows] = w_now[rows] - r.joint_angvel[k][rows]
         if root:
@@ -296,7 +309,7 @@ class Simulation:
             return 0.0
         return min(1.0, (k - self.recover_start) / (K - self.recover_start))
 
-    def _model_errors(self, k: int, omega: np.ndarray):
+    def _model_errors(self, k: int):
         """Model errors at the middle of interval k: (eps, deps, ddeps), rows as ``self.eps``."""
         if self._recover_from is not None:
             # A smooth blend from where the figure was onto the capture at frame_end.
@@ -307,177 +320,217 @@ class Simulation:
             return a[0] * e0 + a[1] * de0, b[0] * e0 + b[1] * de0, c[0] * e0 + c[1] * de0
         if self._model_zero:
             return self._zeros, self._zeros, self._zeros
-        e, de = mrac.propagate(self.eps, self.deps, omega, 0.5 * self.ref.dt)
-        dde = mrac.model_acceleration(e, de, omega)
+        # Outside the recover window the model runs at the nominal frequencies: one matmul.
+        mid = self._model_mid @ self._model_state
+        e, de, dde = mid[:, 0], mid[:, 1], mid[:, 2]
         if self._knocked:
             # The anchored root offset holds still: no pull back along the model's return path.
-            nj = len(self.gains.inertia)
+            nj = self._nj
             e[nj], de[nj], dde[nj] = self._anchor, 0.0, 0.0
         return e, de, dde
 
     # -- control -----------------------------------------------------------
     def _set_targets(self, k: int) -> None:
-        """Drive toward interval k's targets (step k to k+1), held over its substeps."""
-        m, d, h, t, g = self.model, self.data, self.h, self.targets, self.gains
-        nj = len(g.inertia)
-        phase = self._recover_phase(k)
+        """Drive toward interval k's targets (step k to k+1), held over its substeps.
+
+        Joint arrays here are flat, three dofs (or four quaternion numbers) per joint in bone order,
+        with the per-joint gains repeated per dof: elementwise numpy on them costs the least.
+        """
+        m, d, t, g = self.model, self.data, self.targets, self.gains
+        nj = self._nj
+        phase = self._recover_phase(k) if k >= self.recover_start else 0.0
         if phase > 0.0 and self._recover_from is None:
             self._seed_model(np.ones(nj, dtype=bool), k, root=True)
             self._recover_from = (self.eps.copy(), self.deps.copy(), k)
         # Strength: global x part for joints, global x root for the root. The recover window leaves
         # strength to the animator (a ragdoll ending stays one) and stiffens what is there.
-        s_joint = self._s_joint[k] * self._joint_yield
         s_root = float(self._s_root[k]) * self._yield
         omega = g.omega_all
         if phase > 0.0:
             # Stiffen as the window closes, but not past what a 100 Hz loop holds.
             omega = np.maximum(omega, np.minimum(omega * (1.0 + _smoothstep(phase)), OMEGA_DT_MAX / self.ref.dt))
-        e_m, de_m, dde_m = self._model_errors(k, omega)
-
-        q_now, w_now = self._joint_qpos(), self._joint_qvel()
-        if self._recover_from is None and self._model_zero:
-            q_m, w_m = t.joint_quats[k], t.joint_angvel[k]
+        tracking = self._recover_from is None and self._model_zero  # the model is the capture itself
+        if tracking:
+            e_m = de_m = dde_m = self._zeros
+            q_m, w_m = t.joint_quats_flat[k], t.joint_angvel_flat[k]
         else:
+            e_m, de_m, dde_m = self._model_errors(k)
             q_m = self._rotate_targets(t.joint_quats[k], e_m[:nj])
-            w_m = t.joint_angvel[k] + de_m[:nj]
+            w_m = t.joint_angvel_flat[k] + de_m[:nj].ravel()
         err = self._joint_error(q_m)
+        w_now = self._joint_qvel()
         inertia = self.servo.inertia[:nj] if g.adaptive else g.inertia
-        # Gains change only with strength, recovery, adaptation or a yielding limb: reuse them otherwise.
-        yielding = self._joint_yield.min() < 1.0 - 1e-6
-        if (phase > 0.0 or yielding or self._was_yielding or self._gains_dirty or self._strength_changed[k]
-                or self._kcache is None):
+        # Gains kp = s I w^2, kv = 2 zeta s I w: the strength and frequency factors change with strength,
+        # recovery or a yielding limb, the inertia with adaptation; each part is redone only then.
+        yielding = self._limb_yielding
+        if phase > 0.0 or yielding or self._was_yielding or self._strength_changed[k] or self._coeffs is None:
+            s_joint = self._s_joint[k] * self._joint_yield if yielding else self._s_joint[k]
             wj = omega[:nj]
-            kp = s_joint * inertia * wj * wj
-            kv_track = s_joint * 2.0 * g.zeta * inertia * wj
-            self._kcache = kp, kv_track, np.maximum(kv_track, g.kv_floor)
+            c_kp = s_joint * wj * wj
+            full = bool((s_joint == 1.0).all())
+            self._coeffs = (s_joint, None if full else s_joint.repeat(3), c_kp, c_kp.repeat(3),
+                            (2.0 * g.zeta * s_joint * wj).repeat(3))
+            self._gains_dirty = True
+        self._was_yielding = yielding
+        s_joint, s_dof, c_kp, c_kp_dof, c_kv_dof = self._coeffs
+        if self._gains_dirty:
+            inertia_dof = inertia.repeat(3)
+            kv_track_dof = c_kv_dof * inertia_dof
+            self._kcache = (c_kp * inertia, c_kp_dof * inertia_dof, kv_track_dof,
+                            np.maximum(kv_track_dof, g.kv_floor_dof))
             self._mj_dirty = True
             self._gains_dirty = False
-        kp, kv_track, kv = self._kcache
-        self._was_yielding = yielding
+        kp, kp_dof, kv_track_dof, kv_dof = self._kcache
         # tau = kp err + kv (w_m - w) + ff, with -kv w left to MuJoCo's implicit joint damping; the
         # passive floor of the damping pulls towards rest, not towards the model.
-        ff = kv_track[:, None] * w_m
+        ff = kv_track_dof * w_m
         if g.feedforward:
             # Inverse dynamics of the capture: M(q) qacc_d + gravity and Coriolis,
             # with M and the bias as MuJoCo computed them last step.
-            mujoco.mj_mulM(m, d, self._mq, t.qacc[k])
-            self._mq += d.qfrc_bias
-            ff += s_joint[:, None] * self._mq[h.joint_dofs]
-        if not (self._model_zero and self._recover_from is None):
-            ff += s_joint[:, None] * (inertia[:, None] * dde_m[:nj])
+            mq = self._mq
+            mujoco.mj_mulM(m, d, mq, t.qacc[k])
+            mq += self._d_bias
+            ff += self._mq_joint() if s_dof is None else s_dof * self._mq_joint()
+        if not tracking:
+            dde = (inertia[:, None] * dde_m[:nj]).ravel()
+            ff += dde if s_dof is None else s_dof * dde
         if g.adaptive and mrac.LOAD_RATE:
-            ff += s_joint[:, None] * self.servo.load[:nj]
+            load = self.servo.load[:nj].ravel()
+            ff += load if s_dof is None else s_dof * load
         # Scale the whole joint torque into the muscle's limit: the spring through its target, the
         # damping through its coefficient (still implicit, never an explicit velocity feedback).
-        tau = kp[:, None] * err + ff - kv[:, None] * w_now
-        total2 = np.einsum("ij,ij->i", tau, tau)
+        tau = kp_dof * err + ff - kv_dof * w_now
+        tau *= tau
+        total2 = tau[0::3] + tau[1::3] + tau[2::3]
         over = total2 > g.torque_limit2
-        if over.any():
-            c = np.ones(len(total2))
+        clamped = bool(over.any())
+        if clamped:
+            c = np.ones(nj)
             c[over] = g.torque_limit[over] / np.sqrt(total2[over])
+            c_dof = c.repeat(3)
             target = q_m.copy()
-            target[over] = quat.mul(q_now[over], quat.exp(err[over] * c[over, None]))
-            ff *= c[:, None]
-            kv = np.maximum(kv * c, g.kv_floor)
+            target.reshape(nj, 4)[over] = self._rotate_from_now(err * c_dof)[over]
+            ff *= c_dof
+            kv_dof = np.maximum(kv_dof * c_dof, g.kv_floor_dof)
         else:
             target = q_m
         # MuJoCo's coefficients: rewritten when the gains changed or a saturated joint scaled its damping.
-        clamped = bool(over.any())
         if self._mj_dirty or clamped or self._clamped_last:
-            self._set_joint_gains(kp, kv)
+            self._set_joint_gains(kp, kv_dof)
             self._mj_dirty = False
         self._clamped_last = clamped
         self._set_joint_spring(target)
         self._set_joint_force(ff)
 
-        root_e, root_de = self._control_root(k, s_root, omega[nj:], e_m[nj:], de_m[nj:], dde_m[nj:])
+        root_e, root_de = self._control_root(k, s_root, phase, omega[nj:], e_m[nj:], de_m[nj:], dde_m[nj:],
+                                             tracking)
         if g.adaptive and k % ADAPT_EVERY == 0:
             # A blocked limb (foot on the floor, hand on a wall) is not a heavy one: joints carrying a
             # contact, saturated, limp or in the recover window hold their estimates.
-            active = np.empty(nj + 2, dtype=bool)
-            active[:nj] = (s_joint >= 0.5) & ~over & g.adapts & (phase == 0.0)
-            active[nj:] = s_root >= 0.5 and phase == 0.0
-            if d.ncon:
-                touching = m.geom_bodyid[d.contact.geom.ravel()]
-                active[:nj] &= ~self._carries[touching].any(axis=0)
+            active = self._active
+            if phase == 0.0:
+                active[:nj] = (s_joint >= 0.5) & ~over & g.adapts
+                active[nj:] = s_root >= 0.5
+                if d.ncon:
+                    touching = m.geom_bodyid[d.contact.geom.ravel()]
+                    active[:nj] &= ~self._carries[touching].any(axis=0)
+            else:
+                active[:] = False
             e_all, de_all = self._e_all, self._de_all
-            e_all[:nj], e_all[nj:] = err, root_e
-            np.subtract(w_m, w_now, out=de_all[:nj])
+            e_all[:nj] = err.reshape(nj, 3)
+            e_all[nj:] = root_e
+            de_all[:nj] = (w_m - w_now).reshape(nj, 3)
             de_all[nj:] = root_de
-            self.servo.update(omega, e_all, de_all, None, ADAPT_EVERY * self.ref.dt, active, dde_m)
-            self._gains_dirty = True
-            self._root_key = None
+            before = self.servo.inertia
+            self.servo.update(omega, e_all, de_all, None, ADAPT_EVERY * self.ref.dt, active,
+                              None if tracking else dde_m)
+            # Rows in the dead zone at their nominal value do not move: only redo gains that did.
+            changed = self.servo.inertia != before
+            if changed[:nj].any():
+                self._gains_dirty = True
+            if changed[nj:].any():
+                self._root_key = None
         # Apply this interval's hits, clear the last one's.
         if self._hit_bodies:
             d.xfrc_applied[self._hit_bodies] = 0.0
             self._hit_bodies = []
-        for body, force in self.impulses.get(k, ()):
-            d.xfrc_applied[body, :3] += force
-            self._hit_bodies.append(body)
+        if self.impulses:
+            for body, force in self.impulses.get(k, ()):
+                d.xfrc_applied[body, :3] += force
+                self._hit_bodies.append(body)
 
-    def _control_root(self, k: int, strength: float, omega: np.ndarray, er, der, dder):
+    def _control_root(self, k: int, strength: float, phase: float, omega: np.ndarray, er, der, dder,
+                      tracking: bool):
         """The root virtual actuator; returns its model-following errors (2, 3) for adaptation."""
-        d, h, t, g = self.data, self.h, self.targets, self.gains
-        nj = len(g.inertia)
+        t, g = self.targets, self.gains
+        nj = self._nj
         q_target = self._q_target
-        if self._recover_from is None and self._model_zero:
-            q_target[:] = t.root_quat[k]
-            d.mocap_pos[h.mocap_id] = t.root_pos[k]
+        q_target[:] = t.root_quat[k]
+        if tracking:
+            self._mocap_pos[:] = t.root_pos[k]
         else:
-            q_target[:] = t.root_quat[k]
             mujoco.mju_quatIntegrate(q_target, er[1], 1.0)
-            d.mocap_pos[h.mocap_id] = t.root_pos[k] + er[0]
-        d.mocap_quat[h.mocap_id] = q_target
+            self._mocap_pos[:] = t.root_pos[k] + er[0]
+        self._mocap_quat[:] = q_target
         inertia = self.servo.inertia[nj:] if g.adaptive else g.root_inertia
-        key = (strength, float(omega[0]), float(omega[1]))
+        # The gains follow strength, the recover window's stiffening (a function of phase) and
+        # adaptation (which clears the key).
+        key = (strength, phase)
         if key != self._root_key:
-            kp = strength * inertia * omega * omega
-            kv = strength * 2.0 * g.root_zeta * inertia * omega
-            act_kp = self._act_kp
-            act_kp[:3], act_kp[3:] = kp[0], kp[1]
-            self._act_bias_p[:] = -act_kp
-            self._act_bias_v[:3], self._act_bias_v[3:] = -kv[0], -kv[1]
-            self._root_lead = (kv[0] / kp[0] if kp[0] > 0 else 0.0, kv[1] / kp[1] if kp[1] > 0 else 0.0)
-            self._lead6[:3], self._lead6[3:] = self._root_lead
+            # Two numbers each (linear, angular): Python floats beat numpy calls here.
+            (i_lin, i_ang), (w_lin, w_ang), (z_lin, z_ang) = inertia.tolist(), omega.tolist(), g.root_zeta.tolist()
+            kp_lin, kp_ang = strength * i_lin * w_lin * w_lin, strength * i_ang * w_ang * w_ang
+            kv_lin, kv_ang = strength * 2.0 * z_lin * i_lin * w_lin, strength * 2.0 * z_ang * i_ang * w_ang
+            self._act_kp[:] = (kp_lin,) * 3 + (kp_ang,) * 3
+            self._act_bias_p[:] = (-kp_lin,) * 3 + (-kp_ang,) * 3
+            self._act_bias_v[:] = (-kv_lin,) * 3 + (-kv_ang,) * 3
+            self._root_lead = (kv_lin / kp_lin if kp_lin > 0 else 0.0, kv_ang / kp_ang if kp_ang > 0 else 0.0)
+            self._lead6[:] = (self._root_lead[0],) * 3 + (self._root_lead[1],) * 3
             self._root_key = key
+        adapt = g.adaptive and k % ADAPT_EVERY == 0
         # Lead: ctrl = (kv/kp) v_target turns kp (ctrl - x) - kv x' into kp (-x) + kv (v_target - x').
-        v_lin = t.root_vel_world[k] + der[0]
-        w_rot = t.root_vel_local[k, 3:] + der[1]
-        if self._recover_from is None and self._model_zero:
-            d.ctrl[self._acts] = t.root_vel_local[k] * self._lead6  # the capture's velocity, in its frame
+        if tracking:
+            self._root_ctrl[:] = t.root_vel_local[k] * self._lead6  # the capture's velocity, in its frame
+            if adapt:
+                v_lin, w_rot = t.root_vel_world[k], t.root_vel_local[k, 3:]
         else:
+            v_lin = t.root_vel_world[k] + der[0]
+            w_rot = t.root_vel_local[k, 3:] + der[1]
             mujoco.mju_negQuat(self._q_conj, q_target)
             mujoco.mju_rotVecQuat(self._v_local, v_lin, self._q_conj)
-            ctrl = self._ctrl
+            ctrl = self._root_ctrl
             ctrl[:3] = self._v_local * self._root_lead[0]
             ctrl[3:] = w_rot * self._root_lead[1]
-            d.ctrl[self._acts] = ctrl
         e = self._root_err
         if strength > 0.0:
-            rd = self._rd
-            ff = self._mq[rd:rd + 6].copy() if g.feedforward else np.zeros(6)  # root row of the inverse dynamics
-            if not (self._model_zero and self._recover_from is None):
+            if g.feedforward:
+                ff = self._mq_root.copy()  # root row of the inverse dynamics
+            else:
+                ff = np.zeros(6)
+            if not tracking:
                 ff += (inertia[:, None] * dder).ravel()
             if g.adaptive and mrac.LOAD_RATE:
                 ff += self.servo.load[nj:].ravel()
-            if g.adaptive and k % ADAPT_EVERY == 0:
-                e[0] = t.root_pos[k] + er[0] - d.qpos[h.root_qpos[:3]]
-                mujoco.mju_subQuat(e[1], q_target, d.qpos[h.root_qpos[3:]])
+            if adapt:
+                e[0] = t.root_pos[k] + er[0] - self._root_qpos[:3]
+                mujoco.mju_subQuat(e[1], q_target, self._root_qpos[3:])
             # Like the actuator's force range, the virtual force has a ceiling.
             ff *= strength
-            lin, rot = math.hypot(*ff[:3]), math.hypot(*ff[3:])
-            if lin > g.root_limits[0]:
-                ff[:3] *= g.root_limits[0] / lin
-            if rot > g.root_limits[1]:
-                ff[3:] *= g.root_limits[1] / rot
-            d.qfrc_applied[rd:rd + 6] = ff
+            f = ff.tolist()
+            lin, rot = math.hypot(f[0], f[1], f[2]), math.hypot(f[3], f[4], f[5])
+            limits = g.root_limits
+            if lin > limits[0]:
+                ff[:3] *= limits[0] / lin
+            if rot > limits[1]:
+                ff[3:] *= limits[1] / rot
+            self._root_force[:] = ff
         else:
-            d.qfrc_applied[h.root_dofs] = 0.0
+            self._root_force[:] = 0.0
         de = self._root_derr
-        if g.adaptive and k % ADAPT_EVERY == 0:
-            qv = d.qvel
-            de[0] = v_lin - qv[self._rd:self._rd + 3]
-            de[1] = w_rot - qv[self._rd + 3:self._rd + 6]
+        if adapt:
+            qv = self._root_qvel
+            de[0] = v_lin - qv[:3]
+            de[1] = w_rot - qv[3:]
         return e, de
 
     def _capture_support(self) -> np.ndarray:
@@ -497,20 +550,16 @@ class Simulation:
             return False  # the capture itself is in the air (a run, a jump): so may the double be
         m, d = self.model, self.data
         gaps = []
-        feet = np.asarray(self.h.foot_geoms)[stance]
-        bottoms = geom_bottoms(m, d, feet)
-        for g, bottom in zip(feet, bottoms):
-            start = d.geom_xpos[g].copy()
-            dist = mujoco.mj_ray(m, d, start, self._down, None, 1, int(m.geom_bodyid[g]), self._ray_geom)
+        feet = self._foot_geoms[stance]
+        bottoms = geom_bottoms(m, d, feet).tolist()
+        xpos = self._geom_xpos
+        for g, bottom in zip(feet.tolist(), bottoms):
+            start = xpos[g]
+            dist = mujoco.mj_ray(m, d, start, self._down, None, 1, self._foot_bodies[g], self._ray_geom)
             if dist >= 0:
                 gaps.append(bottom - (start[2] - dist))
         self._support_gap = min(gaps) if gaps else None
         return self._support_gap is None or self._support_gap >= SUPPORT_GAP
-
-    def _update_yield(self) -> None:
-        if not self._in_scene:
-            return
-        self._update_yield_in_scene()
 
     def _update_yield_in_scene(self) -> None:
         """Let go of the root when the figure is blocked: a wall or a car beats the virtual actuator.
@@ -522,33 +571,40 @@ class Simulation:
         """
         d = self.data
         hit = 0.0
-        self._joint_yield = 1.0 - (1.0 - self._joint_yield) * self._joint_yield_decay
-        if d.ncon and self._in_scene and self.k % HIT_EVERY == 0:
-            geoms = d.contact.geom[: d.ncon]
-            cls = self._geom_class[geoms]  # 1 this figure, 2 the floor, 0 anything else
-            mine = cls == 1
-            rows = np.flatnonzero(((cls[:, 0] == 1) & (cls[:, 1] == 0)) | ((cls[:, 1] == 1) & (cls[:, 0] == 0)))
+        if self._limb_yielding:
+            jy = self._joint_yield
+            jy[:] = 1.0 - (1.0 - jy) * self._joint_yield_decay
+            if jy.min() >= 1.0 - 1e-6:  # back to full strength: exactly, so the gains stop changing
+                jy[:] = 1.0
+                self._limb_yielding = False
+        ncon = d.ncon
+        if ncon and self._in_scene and self.k % HIT_EVERY == 0:
+            geoms = d.contact.geom
+            codes = self._geom_code[geoms]
+            rows = np.flatnonzero(codes[:, 0] + codes[:, 1] == _OWN + _OTHER)
             if len(rows):
+                contact = d.contact
                 # Elliptic cones keep each contact's normal force in its first constraint row.
-                addr = d.contact.efc_address[rows]
+                addr = contact.efc_address[rows]
                 normal = np.where(addr >= 0, np.abs(d.efc_force[np.maximum(addr, 0)]), 0.0)
                 # Standing on a prop or a ledge is support, not a blow: skip upward-facing contacts
                 # under the figure (the frame's first row is the normal, from geom1 to geom2).
-                normal_z = d.contact.frame[rows, 2] * np.where(mine[rows, 1], 1.0, -1.0)
+                mine_second = codes[rows, 1] == _OWN
+                normal_z = contact.frame[rows, 2] * np.where(mine_second, 1.0, -1.0)
                 blow = normal_z <= SUPPORT_NORMAL_Z
                 if blow.any():
                     hit = float(normal[blow].max())
-                    for i in rows[blow & (normal > self._limb_yield_force)]:
+                    for i in np.flatnonzero(blow & (normal > self._limb_yield_force)):
                         # The limb that struck gives: every joint between it and the root.
-                        g = geoms[i][0] if mine[i][0] else geoms[i][1]
+                        g = geoms[rows[i], 1] if mine_second[i] else geoms[rows[i], 0]
                         chain = self._carries[self.model.geom_bodyid[g]]
                         self._joint_yield[chain] = np.minimum(self._joint_yield[chain], YIELD_LIMB)
+                        self._limb_yielding = True
         # Losing the ground the capture stands on (walking off a ledge) also lets go: a puppet held up
-        # in the air is not a stunt.
-        k = min(self.k, self.ref.steps)
-        strong = self._s_root[k] >= 0.5 and not self._weak[k].all()
-        # A fall shows over several steps; looking every few keeps the ray casts cheap.
-        falling = strong and self._in_scene and self.k % SUPPORT_EVERY == 0 and self._unsupported()
+        # in the air is not a stunt. A fall shows over several steps; looking every few keeps the ray
+        # casts cheap.
+        falling = (self._in_scene and self.k % SUPPORT_EVERY == 0 and self._strong[min(self.k, self.ref.steps)]
+                   and self._unsupported())
         if hit > self._yield_force or falling:
             self._yield = YIELD_FLOOR
             self._knocked = True
@@ -557,19 +613,20 @@ class Simulation:
 
     def _after_step(self, k: int) -> None:
         """Advance the reference model over the interval just simulated."""
-        self._update_yield()
+        if self._in_scene:
+            self._update_yield_in_scene()
         if self._recover_from is not None:
             return
-        g = self.gains
         if not self._model_zero:
-            self.eps, self.deps = mrac.propagate(self.eps, self.deps, g.omega_all, self.ref.dt)
-            if not (self.eps.any() or self.deps.any()):
+            state = self._model_state
+            state[:] = self._model_step @ state
+            if not state.any():
                 self._model_zero = True
         if self._knocked:
             # Carry on from where the knock left the figure: the root's position offset stays, its
             # heading returns; the recover window, if any, brings it back at the end. The height
             # settles onto whatever ground the figure now stands on.
-            nj = len(self.gains.inertia)
+            nj = self._nj
             if self._support_gap is not None and self._support_gap < SUPPORT_GAP:
                 # Lower (or raise) the carried height until the standing foot meets the ground.
                 self._anchor[2] -= self._support_gap * self._settle_rate
@@ -579,30 +636,44 @@ class Simulation:
             weak = self._weak[k]
             self._seed_model(weak, k, root=bool(self._root_weak[k]) or self._yield < 0.5)
             if self._knocked:
-                self._anchor = self.eps[len(self.gains.inertia)].copy()
-                self._anchor[2] = self.eps[len(self.gains.inertia)][2]
+                self._anchor = self.eps[self._nj].copy()
 
     def _rotate_targets(self, q: np.ndarray, rotvec: np.ndarray) -> np.ndarray:
-        """q (x) exp(rotvec) for every ball joint, in one C call (mj_integratePos with unit time)."""
+        """q (x) exp(rotvec) for every ball joint, flat, in one C call (mj_integratePos with unit time)."""
         if self._joint_slices is None:
-            return quat.mul(q, quat.exp(rotvec))
-        (q0, q1), (v0, v1) = self._joint_slices
-        buf_q, buf_v = self._int_qpos, self._int_qvel
-        buf_q[q0:q1] = q.ravel()
-        buf_v[v0:v1] = rotvec.ravel()
-        mujoco.mj_integratePos(self.model, buf_q, buf_v, 1.0)
-        return buf_q[q0:q1].reshape(-1, 4).copy()
+            return quat.mul(q, quat.exp(rotvec)).ravel()
+        self._int_qj[:] = q.reshape(-1)
+        self._int_vj[:] = rotvec.reshape(-1)
+        mujoco.mj_integratePos(self.model, self._int_qpos, self._int_qvel, 1.0)
+        return self._int_qj.copy()
+
+    def _rotate_from_now(self, rotvec: np.ndarray) -> np.ndarray:
+        """The current pose (x) exp(rotvec) per ball joint, (nj, 4): where a saturated spring pulls to."""
+        nj = self._nj
+        q_now = self._joint_qpos().reshape(nj, 4)
+        if self._joint_slices is None:
+            return quat.mul(q_now, quat.exp(rotvec.reshape(nj, 3)))
+        self._int_qj[:] = q_now.reshape(-1)
+        self._int_vj[:] = rotvec
+        mujoco.mj_integratePos(self.model, self._int_qpos, self._int_qvel, 1.0)
+        return self._int_qj.reshape(nj, 4)
 
     def _bind_views(self) -> None:
         """Array views into MuJoCo's memory; ball joints laid out in bone order avoid fancy indexing."""
         m, d, h = self.model, self.data, self.h
         nj = len(h.joint_ids)
         jdofs = h.joint_dofs.ravel()
-        self._qpos_target = np.zeros(m.nq)
+        jqpos = h.joint_qpos.ravel()
+        self._d_qpos, self._d_qvel, self._d_bias = d.qpos, d.qvel, d.qfrc_bias
+        self._qpos_target = m.qpos0.copy()  # only our joints' entries change; the rest stays a valid pose
         self._qvel_err = np.zeros(m.nv)
         ids = h.body_ids
-        self._bodies = slice(int(ids[0]), int(ids[0]) + len(ids)) if np.array_equal(ids, ids[0] + np.arange(len(ids))) else ids
-        contiguous = nj > 0 and (np.array_equal(h.joint_qpos.ravel(), h.joint_qpos[0, 0] + np.arange(4 * nj))
+        if np.array_equal(ids, ids[0] + np.arange(len(ids))):
+            xpos_v, xquat_v = d.xpos[int(ids[0]):int(ids[0]) + len(ids)], d.xquat[int(ids[0]):int(ids[0]) + len(ids)]
+            self._body_xpos, self._body_xquat = (lambda: xpos_v), (lambda: xquat_v)
+        else:
+            self._body_xpos, self._body_xquat = (lambda: d.xpos[ids]), (lambda: d.xquat[ids])
+        contiguous = nj > 0 and (np.array_equal(jqpos, h.joint_qpos[0, 0] + np.arange(4 * nj))
                                  and np.array_equal(jdofs, jdofs[0] + np.arange(3 * nj))
                                  and np.array_equal(h.joint_ids, h.joint_ids[0] + np.arange(nj)))
         self._joint_slices = None
@@ -611,20 +682,21 @@ class Simulation:
             self._joint_slices = (q0, q0 + 4 * nj), (v0, v0 + 3 * nj)
             # Scratch state for mj_integratePos: a valid qpos everywhere, zero velocity but our joints'.
             self._int_qpos, self._int_qvel = m.qpos0.copy(), np.zeros(m.nv)
-            qv = d.qpos[q0:q0 + 4 * nj].reshape(nj, 4)
-            vv = d.qvel[v0:v0 + 3 * nj].reshape(nj, 3)
-            sv = m.qpos_spring[q0:q0 + 4 * nj].reshape(nj, 4)
-            fv = d.qfrc_applied[v0:v0 + 3 * nj].reshape(nj, 3)
+            self._int_qj, self._int_vj = self._int_qpos[q0:q0 + 4 * nj], self._int_qvel[v0:v0 + 3 * nj]
+            qv, vv = d.qpos[q0:q0 + 4 * nj], d.qvel[v0:v0 + 3 * nj]
+            sv = m.qpos_spring[q0:q0 + 4 * nj]
+            fv = d.qfrc_applied[v0:v0 + 3 * nj]
             stiff = m.jnt_stiffness[j0:j0 + nj]
-            damp = m.dof_damping[v0:v0 + 3 * nj].reshape(nj, 3)
+            damp = m.dof_damping[v0:v0 + 3 * nj]
+            mq_joint = self._mq[v0:v0 + 3 * nj]
             self._joint_qpos = lambda: qv
             self._joint_qvel = lambda: vv
-            target_q = self._qpos_target[q0:q0 + 4 * nj].reshape(nj, 4)
-            err_v = self._qvel_err[v0:v0 + 3 * nj].reshape(nj, 3)
+            self._mq_joint = lambda: mq_joint
+            target_q = self._qpos_target[q0:q0 + 4 * nj]
+            err_v = self._qvel_err[v0:v0 + 3 * nj]
 
             def joint_error(q_m):
                 # One C call differences every ball joint: rotvec of q^-1 q_m, in the joint frame.
-                self._qpos_target[:] = d.qpos
                 target_q[:] = q_m
                 mujoco.mj_differentiatePos(m, self._qvel_err, 1.0, d.qpos, self._qpos_target)
                 return err_v
@@ -632,20 +704,21 @@ class Simulation:
             self._set_joint_spring = lambda q: sv.__setitem__(slice(None), q)
             self._set_joint_force = lambda f: fv.__setitem__(slice(None), f)
 
-            def set_gains(kp, kv):
+            def set_gains(kp, kv_dof):
                 stiff[:] = kp
-                damp[:] = kv[:, None]
+                damp[:] = kv_dof
             self._set_joint_gains = set_gains
         else:
-            self._joint_qpos = lambda: d.qpos[h.joint_qpos]
-            self._joint_qvel = lambda: d.qvel[h.joint_dofs]
-            self._joint_error = lambda q_m: _log_relative(d.qpos[h.joint_qpos], q_m)
-            self._set_joint_spring = lambda q: m.qpos_spring.__setitem__(h.joint_qpos, q)
-            self._set_joint_force = lambda f: d.qfrc_applied.__setitem__(h.joint_dofs, f)
+            self._joint_qpos = lambda: d.qpos[jqpos]
+            self._joint_qvel = lambda: d.qvel[jdofs]
+            self._mq_joint = lambda: self._mq[jdofs]
+            self._joint_error = lambda q_m: _log_relative(d.qpos[h.joint_qpos], q_m.reshape(nj, 4)).ravel()
+            self._set_joint_spring = lambda q: m.qpos_spring.__setitem__(jqpos, q)
+            self._set_joint_force = lambda f: d.qfrc_applied.__setitem__(jdofs, f)
 
-            def set_gains(kp, kv):
+            def set_gains(kp, kv_dof):
                 m.jnt_stiffness[h.joint_ids] = kp
-                m.dof_damping[h.joint_dofs] = kv[:, None]
+                m.dof_damping[jdofs] = kv_dof
             self._set_joint_gains = set_gains
         a0 = int(h.root_actuators[0])
         if not np.array_equal(h.root_actuators, a0 + np.arange(6)):
@@ -654,28 +727,50 @@ class Simulation:
         self._act_kp = m.actuator_gainprm[a0:a0 + 6, 0]
         self._act_bias_p = m.actuator_biasprm[a0:a0 + 6, 1]
         self._act_bias_v = m.actuator_biasprm[a0:a0 + 6, 2]
+        self._root_ctrl = d.ctrl[a0:a0 + 6]
+        rq, rd = int(h.root_qpos[0]), self._rd
+        self._root_qpos, self._root_qvel = d.qpos[rq:rq + 7], d.qvel[rd:rd + 6]
+        self._root_force = d.qfrc_applied[rd:rd + 6]
+        self._mq_root = self._mq[rd:rd + 6]
+        self._mocap_pos, self._mocap_quat = d.mocap_pos[h.mocap_id], d.mocap_quat[h.mocap_id]
+        self._geom_xpos = d.geom_xpos
+        self._foot_geoms = np.asarray(h.foot_geoms, dtype=int)
+        self._foot_bodies = {int(g): int(m.geom_bodyid[g]) for g in self._foot_geoms}
 
     def advance(self, steps: int) -> bool:
         """Run up to ``steps`` control steps; False once the range is done."""
         m, d = self.model, self.data
         start = time.perf_counter()
+        first = self.k
         end = min(self.k + steps, self.ref.steps)
         sub = self.h.substeps
         while self.k < end:
-            self._set_targets(self.k)
+            k = self.k
+            self._set_targets(k)
             mujoco.mj_step(m, d, sub)
             self.mj_steps += sub
-            self._after_step(self.k)
-            self.k += 1
-            if d.time < self._expected_time(self.k):
+            self._after_step(k)
+            self.k = k = k + 1
+            if d.time < self._expected_time(k):
                 # MuJoCo resets the state (and its clock) when it meets NaN or infinity.
+                self._check_speeds(first, k)
                 self._diverged("MuJoCo found non-finite state and reset it")
-            qvel = d.qvel
-            if not (-MAX_SPEED <= qvel.min() and qvel.max() <= MAX_SPEED):  # NaN fails both tests
-                self._diverged("runaway velocity")
-            self._record(self.k)
+            self._record(k)
+        self._check_speeds(first, self.k + 1)
         self.wall_time += time.perf_counter() - start
         return self.k < self.ref.steps
+
+    def _check_speeds(self, first: int, stop: int) -> None:
+        """Raise at the first recorded step after ``first`` (up to ``stop``) with a runaway velocity.
+
+        Checked once per ``advance`` on the recorded rows rather than every step: a blow-up only
+        costs the rest of the chunk, and the frame reported is the same.
+        """
+        rows = self.qvel[first + 1:stop]
+        fine = (np.abs(rows) <= MAX_SPEED).all(axis=1)  # NaN fails the test too
+        if not fine.all():
+            self.k = first + 1 + int(np.argmin(fine))
+            self._diverged("runaway velocity")
 
     def _diverged(self, reason: str) -> None:
         raise SimulationDiverged(float(self.ref.frame_of_step(self.k)), reason)
@@ -739,6 +834,15 @@ class IntervalTargets:
     root_vel_local: np.ndarray   # (K, 6) linear and angular, in the target's frame
     root_vel_world: np.ndarray   # (K, 3) linear, world
     qacc: np.ndarray             # (K, nv)
+    # The same joint targets flat, (K, 4 (n-1)) and (K, 3 (n-1)): views, so edits to the above show.
+    joint_quats_flat: np.ndarray = field(init=False, repr=False)
+    joint_angvel_flat: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self.joint_quats = np.ascontiguousarray(self.joint_quats)
+        self.joint_angvel = np.ascontiguousarray(self.joint_angvel)
+        self.joint_quats_flat = self.joint_quats.reshape(len(self.joint_quats), -1)
+        self.joint_angvel_flat = self.joint_angvel.reshape(len(self.joint_angvel), -1)
 
     @classmethod
     def from_reference(cls, ref: Reference, h: Humanoid) -> "IntervalTargets":
@@ -784,25 +888,28 @@ class SceneSimulation:
         start = time.perf_counter()
         end = min(self.k + steps, self.ref.steps)
         sub = first.h.substeps
+        characters = self.characters
+        drive = bool(self.movers.paths)  # kinematic movers to put on their paths
+        qvel = d.qvel
         while self.k < end:
             k = self.k
-            for c in self.characters:
+            for c in characters:
                 c._set_targets(k)
-            self.movers.drive(d, k)
+            if drive:
+                self.movers.drive(d, k)
             mujoco.mj_step(m, d, sub)
-            self.k += 1
-            for c in self.characters:
+            self.k = k1 = k + 1
+            for c in characters:
                 c.mj_steps += sub
                 c._after_step(k)
-                c.k = self.k
-            if d.time < first._expected_time(self.k):
+                c.k = k1
+            if d.time < first._expected_time(k1):
                 first._diverged("MuJoCo found non-finite state and reset it")
-            qvel = d.qvel
-            if not (-MAX_SPEED <= qvel.min() and qvel.max() <= MAX_SPEED):
+            if not np.abs(qvel).max() <= MAX_SPEED:  # NaN fails the test too
                 first._diverged("runaway velocity")
-            for c in self.characters:
-                c._record(self.k)
-            self.movers.record(d, self.k)
+            for c in characters:
+                c._record(k1)
+            self.movers.record(d, k1)
         elapsed = time.perf_counter() - start
         self.wall_time += elapsed
         for c in self.characters:
