@@ -547,10 +547,13 @@ def _geom_bottom(model: mujoco.MjModel, data: mujoco.MjData, g: int) -> float:
     return float(z - size[0])
 
 
+_BOX = int(mujoco.mjtGeom.mjGEOM_BOX)  # numpy compares a plain int far faster than the binding's enum
+
+
 def geom_bottoms(model: mujoco.MjModel, data: mujoco.MjData, geoms: np.ndarray) -> np.ndarray:
     """Lowest world z of each geom; boxes (the feet) in one vectorised pass."""
     geoms = np.asarray(geoms, dtype=int)
-    if len(geoms) and np.all(model.geom_type[geoms] == mujoco.mjtGeom.mjGEOM_BOX):
+    if len(geoms) and (model.geom_type[geoms] == _BOX).all():
         rz = data.geom_xmat[geoms][:, 6:9]  # row 2 of each rotation
         return data.geom_xpos[geoms, 2] - np.einsum("ij,ij->i", np.abs(rz), model.geom_size[geoms])
     return np.array([_geom_bottom(model, data, int(g)) for g in geoms])

@@ -59,9 +59,17 @@ HIT_EVERY = 1            # control steps between contact-force checks
 SUPPORT_GAP = 0.15        # m: no ground within this below the double's standing feet means it falls
 YIELD_LIMB_FORCE_G = 0.05  # contact force on a limb (body weights) that makes its joints give
 YIELD_LIMB = 0.2      # their strength right after it
+# Model errors (rad or m, and per second) below this are the capture itself: the model snaps onto it, so
+# the cheap tracking path comes back once a disturbance has settled (it would take seconds to underflow).
+MODEL_SNAP = 1e-9
 MAX_SPEED = 1000.0  # rad/s or m/s in any dof: a hit hand may spin at a few hundred; a blow-up goes far past
 ProgressCallback = Callable[[float], bool]  # fraction done -> keep going?
 _OWN, _OTHER = 1, 8  # contact codes (see Simulation._geom_code): OWN + OTHER is a sum no other pair makes
+_BLOCKING = np.zeros(2 * _OTHER + 1, dtype=bool)  # by code sum: this figure against something not the floor
+_BLOCKING[_OWN + _OTHER] = True
+_TOWARDS_OWN = np.zeros(_OTHER + 1)  # by geom2's code: +1 if the contact normal points into the figure
+_TOWARDS_OWN[_OWN], _TOWARDS_OWN[_OTHER] = 1.0, -1.0
+_ONES3 = np.ones(3)
 
 
 @dataclass
@@ -162,6 +170,7 @@ class Simulation:
         self._model_mid = mrac.transition(self.gains.omega_all, 0.5 * reference.dt, acceleration=True)
         self._zeros = np.zeros((nj + 2, 3))
         self._model_zero = True  # the model is the capture itself: skip its arithmetic
+        self._joints_zero = True  # ... at least for every joint (the root may still carry an offset)
         self.servo = mrac.AdaptiveServo(np.concatenate([self.gains.inertia, self.gains.root_inertia]),
                                         np.concatenate([self.gains.torque_limit, self.gains.root_limits]), 3)
         steps_per_frame = 1.0 / (reference.fps * reference.dt)
@@ -205,7 +214,7 @@ class Simulation:
             self._floor_geom[humanoid.floor_geom] = True
         # Per geom: this figure OWN, the floor 0, anything else OTHER; a contact's two codes add up to
         # OWN + OTHER only between this figure and something it can be blocked by.
-        self._geom_code = np.where(self._own_geom, _OWN, np.where(self._floor_geom, 0, _OTHER)).astype(np.int8)
+        self._geom_code = np.where(self._own_geom, _OWN, np.where(self._floor_geom, 0, _OTHER)).astype(np.int64)
         # Alone on the capture's floor there is nothing to hit or fall off: skip the checks.
         self._in_scene = bool((~self._own_geom & ~self._floor_geom).any())
         self._yield = 1.0
@@ -219,12 +228,12 @@ class Simulation:
         self._down = np.array([0.0, 0.0, -1.0])
         self._support_gap = None
         self._ray_geom = np.zeros(1, dtype=np.int32)
-        self._joint_yield = np.ones(nj)
-        self._limb_yielding = False  # some joint's yield is below 1 (it is exactly 1 otherwise)
+        self._limb_give = np.zeros(nj)  # how much of each joint's strength a blow took (1 - its yield)
+        self._limb_yielding = False  # some joint still gives (the give is exactly 0 otherwise)
         self._was_yielding = False
         # Strong enough to be held up, per step: a weaker figure is let fall anyway.
         self._strong = (self._s_root >= 0.5) & ~self._weak.all(axis=1)
-        self._joint_yield_decay = np.exp(-self.gains.omega * reference.dt / 2.0)
+        self._limb_give_decay = np.exp(-self.gains.omega * reference.dt / 2.0)
         self._limb_yield_force = YIELD_LIMB_FORCE_G * 9.81 * humanoid.total_mass
         self._q_target, self._q_conj = np.zeros(4), np.zeros(4)
         self._v_local, self._root_err = np.zeros(3), np.zeros((2, 3))
@@ -295,6 +304,7 @@ class Simulation:
             q_now, w_now = self._joint_qpos().reshape(nj, 4), self._joint_qvel().reshape(nj, 3)
             self.eps[:nj][rows] = _log_relative(r.joint_quats[k][rows], q_now[rows])
             self.deps[:nj][rows] = w_now[rows] - r.joint_angvel[k][rows]
+            self._joints_zero = False
         if root:
             self.eps[nj] = d.qpos[h.root_qpos[:3]] - r.root_pos[k]
             self.deps[nj] = d.qvel[h.root_dofs[:3]] - r.root_linvel[k]
@@ -349,12 +359,16 @@ class Simulation:
         if phase > 0.0:
             # Stiffen as the window closes, but not past what a 100 Hz loop holds.
             omega = np.maximum(omega, np.minimum(omega * (1.0 + _smoothstep(phase)), OMEGA_DT_MAX / self.ref.dt))
-        tracking = self._recover_from is None and self._model_zero  # the model is the capture itself
+        # Where the model is the capture itself (all of it, or the joints' part) its arithmetic is skipped.
+        tracking = self._recover_from is None and self._model_zero
+        joints_tracking = self._recover_from is None and self._joints_zero
         if tracking:
             e_m = de_m = dde_m = self._zeros
-            q_m, w_m = t.joint_quats_flat[k], t.joint_angvel_flat[k]
         else:
             e_m, de_m, dde_m = self._model_errors(k)
+        if joints_tracking:
+            q_m, w_m = t.joint_quats_flat[k], t.joint_angvel_flat[k]
+        else:
             q_m = self._rotate_targets(t.joint_quats[k], e_m[:nj])
             w_m = t.joint_angvel_flat[k] + de_m[:nj].ravel()
         err = self._joint_error(q_m)
@@ -364,7 +378,7 @@ class Simulation:
         # recovery or a yielding limb, the inertia with adaptation; each part is redone only then.
         yielding = self._limb_yielding
         if phase > 0.0 or yielding or self._was_yielding or self._strength_changed[k] or self._coeffs is None:
-            s_joint = self._s_joint[k] * self._joint_yield if yielding else self._s_joint[k]
+            s_joint = self._s_joint[k] * (1.0 - self._limb_give) if yielding else self._s_joint[k]
             wj = omega[:nj]
             c_kp = s_joint * wj * wj
             full = bool((s_joint == 1.0).all())
@@ -391,7 +405,7 @@ class Simulation:
             mujoco.mj_mulM(m, d, mq, t.qacc[k])
             mq += self._d_bias
             ff += self._mq_joint() if s_dof is None else s_dof * self._mq_joint()
-        if not tracking:
+        if not joints_tracking:
             dde = (inertia[:, None] * dde_m[:nj]).ravel()
             ff += dde if s_dof is None else s_dof * dde
         if g.adaptive and mrac.LOAD_RATE:
@@ -549,15 +563,20 @@ class Simulation:
         if not stance.any():
             return False  # the capture itself is in the air (a run, a jump): so may the double be
         m, d = self.model, self.data
-        gaps = []
-        feet = self._foot_geoms[stance]
-        bottoms = geom_bottoms(m, d, feet).tolist()
+        feet = self._foot_geoms
+        if self._foot_half is not None:
+            # Box feet: the lowest corner lies |R_z| . half-size below the centre.
+            bottoms = (d.geom_xpos[feet, 2] - (np.abs(d.geom_xmat[feet][:, 6:9]) * self._foot_half) @ _ONES3).tolist()
+        else:
+            bottoms = geom_bottoms(m, d, feet).tolist()
         xpos = self._geom_xpos
-        for g, bottom in zip(feet.tolist(), bottoms):
+        gaps = []
+        for i in np.flatnonzero(stance).tolist():
+            g = self._foot_list[i]
             start = xpos[g]
             dist = mujoco.mj_ray(m, d, start, self._down, None, 1, self._foot_bodies[g], self._ray_geom)
             if dist >= 0:
-                gaps.append(bottom - (start[2] - dist))
+                gaps.append(bottoms[i] - (start[2] - dist))
         self._support_gap = min(gaps) if gaps else None
         return self._support_gap is None or self._support_gap >= SUPPORT_GAP
 
@@ -572,34 +591,38 @@ class Simulation:
         d = self.data
         hit = 0.0
         if self._limb_yielding:
-            jy = self._joint_yield
-            jy[:] = 1.0 - (1.0 - jy) * self._joint_yield_decay
-            if jy.min() >= 1.0 - 1e-6:  # back to full strength: exactly, so the gains stop changing
-                jy[:] = 1.0
+            give = self._limb_give
+            give *= self._limb_give_decay
+            if give.max() <= 1e-6:  # back to full strength: exactly, so the gains stop changing
+                give[:] = 0.0
                 self._limb_yielding = False
-        ncon = d.ncon
-        if ncon and self._in_scene and self.k % HIT_EVERY == 0:
-            geoms = d.contact.geom
-            codes = self._geom_code[geoms]
-            rows = np.flatnonzero(codes[:, 0] + codes[:, 1] == _OWN + _OTHER)
+        if d.ncon and self._in_scene and self.k % HIT_EVERY == 0:
+            contact = d.contact
+            geoms = contact.geom
+            codes = self._geom_code.take(geoms)
+            rows = np.flatnonzero(_BLOCKING.take(codes[:, 0] + codes[:, 1]))
             if len(rows):
-                contact = d.contact
-                # Elliptic cones keep each contact's normal force in its first constraint row.
-                addr = contact.efc_address[rows]
-                normal = np.where(addr >= 0, np.abs(d.efc_force[np.maximum(addr, 0)]), 0.0)
-                # Standing on a prop or a ledge is support, not a blow: skip upward-facing contacts
-                # under the figure (the frame's first row is the normal, from geom1 to geom2).
-                mine_second = codes[rows, 1] == _OWN
-                normal_z = contact.frame[rows, 2] * np.where(mine_second, 1.0, -1.0)
-                blow = normal_z <= SUPPORT_NORMAL_Z
-                if blow.any():
-                    hit = float(normal[blow].max())
-                    for i in np.flatnonzero(blow & (normal > self._limb_yield_force)):
-                        # The limb that struck gives: every joint between it and the root.
-                        g = geoms[rows[i], 1] if mine_second[i] else geoms[rows[i], 0]
-                        chain = self._carries[self.model.geom_bodyid[g]]
-                        self._joint_yield[chain] = np.minimum(self._joint_yield[chain], YIELD_LIMB)
-                        self._limb_yielding = True
+                # Elliptic cones keep each contact's normal force in its first constraint row (none: -1).
+                addr = contact.efc_address.take(rows)
+                normal = np.abs(d.efc_force.take(np.maximum(addr, 0)))
+                normal *= addr >= 0
+                # A touch lighter than a limb's threshold neither gives nor knocks (the root's is higher).
+                if normal.max() > self._limb_yield_force:
+                    # Standing on a prop or a ledge is support, not a blow: skip upward-facing contacts
+                    # under the figure (the frame's first row is the normal, from geom1 to geom2).
+                    second = codes[rows, 1]
+                    normal_z = contact.frame[rows, 2] * _TOWARDS_OWN.take(second)
+                    blow = normal_z <= SUPPORT_NORMAL_Z
+                    if blow.any():
+                        hit = float(normal[blow].max())
+                        struck = blow & (normal > self._limb_yield_force)
+                        if struck.any():
+                            # The limbs that struck give: every joint between them and the root.
+                            own = np.where(second == _OWN, geoms[rows, 1], geoms[rows, 0])[struck]
+                            chain = self._carries[self.model.geom_bodyid[own]].any(axis=0)
+                            give = self._limb_give
+                            give[chain] = np.maximum(give[chain], 1.0 - YIELD_LIMB)
+                            self._limb_yielding = True
         # Losing the ground the capture stands on (walking off a ledge) also lets go: a puppet held up
         # in the air is not a stunt. A fall shows over several steps; looking every few keeps the ray
         # casts cheap.
@@ -608,8 +631,10 @@ class Simulation:
         if hit > self._yield_force or falling:
             self._yield = YIELD_FLOOR
             self._knocked = True
-        else:
-            self._yield = 1.0 - (1.0 - self._yield) * self._yield_decay
+        elif self._yield < 1.0:
+            # Back to full strength exactly once within 1e-6 of it, so the root's gains stop changing.
+            y = 1.0 - (1.0 - self._yield) * self._yield_decay
+            self._yield = y if y < 1.0 - 1e-6 else 1.0
 
     def _after_step(self, k: int) -> None:
         """Advance the reference model over the interval just simulated."""
@@ -620,7 +645,12 @@ class Simulation:
         if not self._model_zero:
             state = self._model_state
             state[:] = self._model_step @ state
-            if not state.any():
+            nj = self._nj
+            if not self._joints_zero and np.abs(state[:nj]).max() < MODEL_SNAP:
+                state[:nj] = 0.0
+                self._joints_zero = True
+            if self._joints_zero and not self._knocked and np.abs(state[nj:]).max() < MODEL_SNAP:
+                state[nj:] = 0.0
                 self._model_zero = True
         if self._knocked:
             # Carry on from where the knock left the figure: the root's position offset stays, its
@@ -735,7 +765,10 @@ class Simulation:
         self._mocap_pos, self._mocap_quat = d.mocap_pos[h.mocap_id], d.mocap_quat[h.mocap_id]
         self._geom_xpos = d.geom_xpos
         self._foot_geoms = np.asarray(h.foot_geoms, dtype=int)
-        self._foot_bodies = {int(g): int(m.geom_bodyid[g]) for g in self._foot_geoms}
+        self._foot_list = self._foot_geoms.tolist()
+        self._foot_bodies = {g: int(m.geom_bodyid[g]) for g in self._foot_list}
+        boxes = len(self._foot_list) and (m.geom_type[self._foot_geoms] == int(mujoco.mjtGeom.mjGEOM_BOX)).all()
+        self._foot_half = m.geom_size[self._foot_geoms].copy() if boxes else None
 
     def advance(self, steps: int) -> bool:
         """Run up to ``steps`` control steps; False once the range is done."""

@@ -92,6 +92,11 @@ def add_colliders(spec: mujoco.MjSpec, colliders: list[Collider], characters: in
     world = World(colliders)
     if colliders:
         spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_REFSAFE
+    if any(c.role == "DYNAMIC" for c in colliders):
+        # A prop at rest (a box on the floor, a stack before anyone comes by) sleeps: MuJoCo drops it from
+        # collision and the solver until something awake touches it or a force is applied to it. The
+        # figures never sleep (their root actuator keeps them awake), nor do kinematic movers.
+        spec.option.enableflags |= mujoco.mjtEnableBit.mjENBL_SLEEP
     seen = set()
     for c in colliders:
         c.check()
@@ -108,6 +113,7 @@ def add_colliders(spec: mujoco.MjSpec, colliders: list[Collider], characters: in
             parent.add_freejoint(name=body_name)
             if c.role == "KINEMATIC":
                 parent.gravcomp = 1.0
+                parent.sleep = mujoco.mjtSleepPolicy.mjSLEEP_NEVER  # moved by setting its state, not by forces
             world.body_names[c.name] = body_name
             pos, q = (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)
         kind = {"BOX": mujoco.mjtGeom.mjGEOM_BOX, "SPHERE": mujoco.mjtGeom.mjGEOM_SPHERE,
