@@ -70,6 +70,7 @@ _BLOCKING[_OWN + _OTHER] = True
 _TOWARDS_OWN = np.zeros(_OTHER + 1)  # by geom2's code: +1 if the contact normal points into the figure
 _TOWARDS_OWN[_OWN], _TOWARDS_OWN[_OTHER] = 1.0, -1.0
 _ONES3 = np.ones(3)
+_INV_SQRT3 = 1.0 / math.sqrt(3.0)
 
 
 @dataclass
@@ -200,10 +201,12 @@ class Simulation:
         self._strength_changed = np.ones(K + 1, dtype=bool)
         self._strength_changed[1:] = np.any(self._s_joint[1:] != self._s_joint[:-1], axis=1)
         self._gains_dirty = True
-        self._coeffs = None
-        self._kcache = None
+        self._unit_dirty = True
+        self._unit_gains = self._strength = self._kcache = None
         self._e_all, self._de_all = np.zeros((nj + 2, 3)), np.zeros((nj + 2, 3))
         self._active = np.zeros(nj + 2, dtype=bool)
+        self._none_over = np.zeros(nj, dtype=bool)  # no joint at its torque limit
+        self._limit_of = None  # the torque limits the per-dof inverse below was made from
         self._mj_dirty = True
         self._clamped_last = False
         self._hit_bodies: list[int] = []
@@ -239,7 +242,8 @@ class Simulation:
         self._v_local, self._root_err = np.zeros(3), np.zeros((2, 3))
         self._root_derr = np.zeros((2, 3))
         self._lead6 = np.zeros(6)
-        self._root_key = None
+        self._root_unit_kp, self._root_unit_kv = np.zeros(6), np.zeros(6)
+        self._root_key = self._root_strength = self._root_inertia = None
         self._rd = int(humanoid.root_dofs[0])  # this figure's free joint: six consecutive dofs
         self._bind_views()
         self._set_state(0)
@@ -374,24 +378,30 @@ class Simulation:
         err = self._joint_error(q_m)
         w_now = self._joint_qvel()
         inertia = self.servo.inertia[:nj] if g.adaptive else g.inertia
-        # Gains kp = s I w^2, kv = 2 zeta s I w: the strength and frequency factors change with strength,
-        # recovery or a yielding limb, the inertia with adaptation; each part is redone only then.
-        yielding = self._limb_yielding
-        if phase > 0.0 or yielding or self._was_yielding or self._strength_changed[k] or self._coeffs is None:
-            s_joint = self._s_joint[k] * (1.0 - self._limb_give) if yielding else self._s_joint[k]
+        # Gains kp = s I w^2, kv = 2 zeta s I w: the unit gains (s = 1) change with adaptation and in the
+        # recover window, the strength s with the schedule and a yielding limb; each is redone only then.
+        if phase > 0.0 or self._unit_dirty:
             wj = omega[:nj]
-            c_kp = s_joint * wj * wj
-            full = bool((s_joint == 1.0).all())
-            self._coeffs = (s_joint, None if full else s_joint.repeat(3), c_kp, c_kp.repeat(3),
-                            (2.0 * g.zeta * s_joint * wj).repeat(3))
+            unit_kp = inertia * wj * wj
+            self._unit_gains = unit_kp, unit_kp.repeat(3), (2.0 * g.zeta * inertia * wj).repeat(3)
+            self._unit_dirty = False
+            self._gains_dirty = True
+        yielding = self._limb_yielding
+        if yielding or self._was_yielding or self._strength_changed[k] or self._strength is None:
+            s_joint = self._s_joint[k] * (1.0 - self._limb_give) if yielding else self._s_joint[k]
+            full = bool((s_joint == 1.0).all())  # full strength: the unit gains as they are
+            # Joints strong enough (and heavy enough) to adapt their estimates.
+            self._strength = s_joint, None if full else s_joint.repeat(3), (s_joint >= 0.5) & g.adapts
             self._gains_dirty = True
         self._was_yielding = yielding
-        s_joint, s_dof, c_kp, c_kp_dof, c_kv_dof = self._coeffs
+        s_joint, s_dof, may_adapt = self._strength
         if self._gains_dirty:
-            inertia_dof = inertia.repeat(3)
-            kv_track_dof = c_kv_dof * inertia_dof
-            self._kcache = (c_kp * inertia, c_kp_dof * inertia_dof, kv_track_dof,
-                            np.maximum(kv_track_dof, g.kv_floor_dof))
+            unit_kp, unit_kp_dof, unit_kv_dof = self._unit_gains
+            if s_dof is None:
+                kp, kp_dof, kv_track_dof = unit_kp, unit_kp_dof, unit_kv_dof
+            else:
+                kp, kp_dof, kv_track_dof = s_joint * unit_kp, s_dof * unit_kp_dof, s_dof * unit_kv_dof
+            self._kcache = kp, kp_dof, kv_track_dof, np.maximum(kv_track_dof, g.kv_floor_dof)
             self._mj_dirty = True
             self._gains_dirty = False
         kp, kp_dof, kv_track_dof, kv_dof = self._kcache
@@ -413,14 +423,20 @@ class Simulation:
             ff += load if s_dof is None else s_dof * load
         # Scale the whole joint torque into the muscle's limit: the spring through its target, the
         # damping through its coefficient (still implicit, never an explicit velocity feedback).
+        if g.torque_limit is not self._limit_of:
+            self._limit_of, self._inv_limit_dof = g.torque_limit, (1.0 / g.torque_limit).repeat(3)
         tau = kp_dof * err + ff - kv_dof * w_now
-        tau *= tau
-        total2 = tau[0::3] + tau[1::3] + tau[2::3]
-        over = total2 > g.torque_limit2
-        clamped = bool(over.any())
+        tau *= self._inv_limit_dof  # in units of the joint's limit
+        over, clamped = self._none_over, False
+        # No dof at 1/sqrt(3) of its limit: no joint's torque can reach it. Otherwise the exact test.
+        if np.abs(tau).max() > _INV_SQRT3:
+            tau *= tau
+            total2 = tau[0::3] + tau[1::3] + tau[2::3]
+            over = total2 > 1.0
+            clamped = bool(over.any())
         if clamped:
             c = np.ones(nj)
-            c[over] = g.torque_limit[over] / np.sqrt(total2[over])
+            c[over] = 1.0 / np.sqrt(total2[over])
             c_dof = c.repeat(3)
             target = q_m.copy()
             target.reshape(nj, 4)[over] = self._rotate_from_now(err * c_dof)[over]
@@ -443,7 +459,7 @@ class Simulation:
             # contact, saturated, limp or in the recover window hold their estimates.
             active = self._active
             if phase == 0.0:
-                active[:nj] = (s_joint >= 0.5) & ~over & g.adapts
+                active[:nj] = may_adapt & ~over if clamped else may_adapt
                 active[nj:] = s_root >= 0.5
                 if d.ncon:
                     touching = m.geom_bodyid[d.contact.geom.ravel()]
@@ -455,14 +471,14 @@ class Simulation:
             e_all[nj:] = root_e
             de_all[:nj] = (w_m - w_now).reshape(nj, 3)
             de_all[nj:] = root_de
-            before = self.servo.inertia
             self.servo.update(omega, e_all, de_all, None, ADAPT_EVERY * self.ref.dt, active,
                               None if tracking else dde_m)
-            # Rows in the dead zone at their nominal value do not move: only redo gains that did.
-            changed = self.servo.inertia != before
-            if changed[:nj].any():
-                self._gains_dirty = True
-            if changed[nj:].any():
+            self._unit_dirty = True
+            # The root's estimates mostly stay in the dead zone at their nominal value: its gains are
+            # redone only when they moved.
+            root_inertia = self.servo.inertia[nj:].tolist()
+            if root_inertia != self._root_inertia:
+                self._root_inertia = root_inertia
                 self._root_key = None
         # Apply this interval's hits, clear the last one's.
         if self._hit_bodies:
@@ -478,29 +494,37 @@ class Simulation:
         """The root virtual actuator; returns its model-following errors (2, 3) for adaptation."""
         t, g = self.targets, self.gains
         nj = self._nj
-        q_target = self._q_target
-        q_target[:] = t.root_quat[k]
         if tracking:
+            q_target = t.root_quat[k]
             self._mocap_pos[:] = t.root_pos[k]
         else:
+            q_target = self._q_target
+            q_target[:] = t.root_quat[k]
             mujoco.mju_quatIntegrate(q_target, er[1], 1.0)
             self._mocap_pos[:] = t.root_pos[k] + er[0]
         self._mocap_quat[:] = q_target
         inertia = self.servo.inertia[nj:] if g.adaptive else g.root_inertia
-        # The gains follow strength, the recover window's stiffening (a function of phase) and
-        # adaptation (which clears the key).
-        key = (strength, phase)
-        if key != self._root_key:
+        # Unit gains (strength 1) follow the recover window's stiffening (a function of phase) and
+        # adaptation (which clears the key); the actuators' coefficients also follow strength.
+        if phase != self._root_key:
             # Two numbers each (linear, angular): Python floats beat numpy calls here.
             (i_lin, i_ang), (w_lin, w_ang), (z_lin, z_ang) = inertia.tolist(), omega.tolist(), g.root_zeta.tolist()
-            kp_lin, kp_ang = strength * i_lin * w_lin * w_lin, strength * i_ang * w_ang * w_ang
-            kv_lin, kv_ang = strength * 2.0 * z_lin * i_lin * w_lin, strength * 2.0 * z_ang * i_ang * w_ang
-            self._act_kp[:] = (kp_lin,) * 3 + (kp_ang,) * 3
-            self._act_bias_p[:] = (-kp_lin,) * 3 + (-kp_ang,) * 3
-            self._act_bias_v[:] = (-kv_lin,) * 3 + (-kv_ang,) * 3
+            kp_lin, kp_ang = i_lin * w_lin * w_lin, i_ang * w_ang * w_ang
+            kv_lin, kv_ang = 2.0 * z_lin * i_lin * w_lin, 2.0 * z_ang * i_ang * w_ang
+            self._root_unit_kp[:] = (kp_lin,) * 3 + (kp_ang,) * 3
+            self._root_unit_kv[:] = (kv_lin,) * 3 + (kv_ang,) * 3
+            # The lead kv / kp does not depend on strength.
             self._root_lead = (kv_lin / kp_lin if kp_lin > 0 else 0.0, kv_ang / kp_ang if kp_ang > 0 else 0.0)
             self._lead6[:] = (self._root_lead[0],) * 3 + (self._root_lead[1],) * 3
-            self._root_key = key
+            self._root_key = phase
+            self._root_strength = None
+        if strength != self._root_strength:
+            kp = self._root_unit_kp * strength
+            self._act_kp[:] = kp
+            np.negative(kp, kp)
+            self._act_bias_p[:] = kp
+            self._act_bias_v[:] = self._root_unit_kv * -strength
+            self._root_strength = strength
         adapt = g.adaptive and k % ADAPT_EVERY == 0
         # Lead: ctrl = (kv/kp) v_target turns kp (ctrl - x) - kv x' into kp (-x) + kv (v_target - x').
         if tracking:
@@ -529,14 +553,15 @@ class Simulation:
                 e[0] = t.root_pos[k] + er[0] - self._root_qpos[:3]
                 mujoco.mju_subQuat(e[1], q_target, self._root_qpos[3:])
             # Like the actuator's force range, the virtual force has a ceiling.
-            ff *= strength
+            if strength != 1.0:
+                ff *= strength
             f = ff.tolist()
             lin, rot = math.hypot(f[0], f[1], f[2]), math.hypot(f[3], f[4], f[5])
-            limits = g.root_limits
-            if lin > limits[0]:
-                ff[:3] *= limits[0] / lin
-            if rot > limits[1]:
-                ff[3:] *= limits[1] / rot
+            lin_limit, rot_limit = g.root_limits.tolist()
+            if lin > lin_limit:
+                ff[:3] *= lin_limit / lin
+            if rot > rot_limit:
+                ff[3:] *= rot_limit / rot
             self._root_force[:] = ff
         else:
             self._root_force[:] = 0.0
@@ -777,6 +802,7 @@ class Simulation:
         first = self.k
         end = min(self.k + steps, self.ref.steps)
         sub = self.h.substeps
+        clock0, step_time = self._expected_time(0), sub * m.opt.timestep
         while self.k < end:
             k = self.k
             self._set_targets(k)
@@ -784,7 +810,7 @@ class Simulation:
             self.mj_steps += sub
             self._after_step(k)
             self.k = k = k + 1
-            if d.time < self._expected_time(k):
+            if d.time < clock0 + k * step_time:
                 # MuJoCo resets the state (and its clock) when it meets NaN or infinity.
                 self._check_speeds(first, k)
                 self._diverged("MuJoCo found non-finite state and reset it")
