@@ -197,7 +197,8 @@ class Simulation:
         self._s_root = self.schedule.joint * self.schedule.root * (1.0 if g.use_root else 0.0)
         self._weak = self._s_joint < 0.5
         self._root_weak = (self.schedule.joint * self.schedule.root < 0.5) & g.use_root
-        self._any_weak = self._weak.any(axis=1) | self._root_weak
+        self._joint_weak = self._weak.any(axis=1)
+        self._any_weak = self._joint_weak | self._root_weak
         self._strength_changed = np.ones(K + 1, dtype=bool)
         self._strength_changed[1:] = np.any(self._s_joint[1:] != self._s_joint[:-1], axis=1)
         self._gains_dirty = True
@@ -237,12 +238,19 @@ class Simulation:
         # Strong enough to be held up, per step: a weaker figure is let fall anyway.
         self._strong = (self._s_root >= 0.5) & ~self._weak.all(axis=1)
         self._limb_give_decay = np.exp(-self.gains.omega * reference.dt / 2.0)
+        # Per geom of this figure: the give a blow on it leaves in each joint (those carrying it).
+        self._geom_give = (1.0 - YIELD_LIMB) * self._carries[self.model.geom_bodyid]
+        # Steps for the slowest joint's give to fade from a blow's to below 1e-6, when it snaps to 0.
+        slowest = float(self._limb_give_decay.max()) if nj else 0.5
+        self._give_steps = int(math.ceil(math.log(1e-6 / (1.0 - YIELD_LIMB)) / math.log(slowest)))
+        self._give_until = 0
         self._limb_yield_force = YIELD_LIMB_FORCE_G * 9.81 * humanoid.total_mass
         self._q_target, self._q_conj = np.zeros(4), np.zeros(4)
-        self._v_local, self._root_err = np.zeros(3), np.zeros((2, 3))
+        self._root_err = np.zeros((2, 3))
         self._root_derr = np.zeros((2, 3))
         self._lead6 = np.zeros(6)
-        self._root_unit_kp, self._root_unit_kv = np.zeros(6), np.zeros(6)
+        self._root_unit_kp, self._root_unit_kv, self._root_inertia6 = np.zeros(6), np.zeros(6), np.zeros(6)
+        self._root_vel6 = np.zeros(6)
         self._root_key = self._root_strength = self._root_inertia = None
         self._rd = int(humanoid.root_dofs[0])  # this figure's free joint: six consecutive dofs
         self._bind_views()
@@ -300,20 +308,21 @@ class Simulation:
         return self._time0 + (k * self.h.substeps - 0.5) * self.model.opt.timestep
 
     # -- reference model ------------------------------------------------------
-    def _seed_model(self, rows: np.ndarray, k: int, root: bool = False) -> None:
-        """Let the model start where the figure is (rows of joints; the root too if asked)."""
-        r, d, h = self.ref, self.data, self.h
-        nj = len(rows)
-        if rows.any():
+    def _seed_model(self, rows: np.ndarray | None, k: int, root: bool = False) -> None:
+        """Let the model start where the figure is (rows of joints, None for none; the root too if asked)."""
+        r = self.ref
+        nj = self._nj
+        if rows is not None and rows.any():
             q_now, w_now = self._joint_qpos().reshape(nj, 4), self._joint_qvel().reshape(nj, 3)
             self.eps[:nj][rows] = _log_relative(r.joint_quats[k][rows], q_now[rows])
             self.deps[:nj][rows] = w_now[rows] - r.joint_angvel[k][rows]
             self._joints_zero = False
         if root:
-            self.eps[nj] = d.qpos[h.root_qpos[:3]] - r.root_pos[k]
-            self.deps[nj] = d.qvel[h.root_dofs[:3]] - r.root_linvel[k]
-            mujoco.mju_subQuat(self.eps[nj + 1], d.qpos[h.root_qpos[3:]], r.root_quat[k])
-            self.deps[nj + 1] = d.qvel[h.root_dofs[3:]] - r.root_angvel[k]
+            qpos, qvel = self._root_qpos, self._root_qvel
+            self.eps[nj] = qpos[:3] - r.root_pos[k]
+            self.deps[nj] = qvel[:3] - r.root_linvel[k]
+            mujoco.mju_subQuat(self.eps[nj + 1], qpos[3:], r.root_quat[k])
+            self.deps[nj + 1] = qvel[3:] - r.root_angvel[k]
         self._model_zero = False
 
     def _recover_phase(self, k: float) -> float:
@@ -512,6 +521,7 @@ class Simulation:
             kp_lin, kp_ang = i_lin * w_lin * w_lin, i_ang * w_ang * w_ang
             kv_lin, kv_ang = 2.0 * z_lin * i_lin * w_lin, 2.0 * z_ang * i_ang * w_ang
             self._root_unit_kp[:] = (kp_lin,) * 3 + (kp_ang,) * 3
+            self._root_inertia6[:] = (i_lin,) * 3 + (i_ang,) * 3
             self._root_unit_kv[:] = (kv_lin,) * 3 + (kv_ang,) * 3
             # The lead kv / kp does not depend on strength.
             self._root_lead = (kv_lin / kp_lin if kp_lin > 0 else 0.0, kv_ang / kp_ang if kp_ang > 0 else 0.0)
@@ -532,13 +542,14 @@ class Simulation:
             if adapt:
                 v_lin, w_rot = t.root_vel_world[k], t.root_vel_local[k, 3:]
         else:
+            # The model's velocity, linear part turned into the target's frame.
+            vel = self._root_vel6
             v_lin = t.root_vel_world[k] + der[0]
-            w_rot = t.root_vel_local[k, 3:] + der[1]
+            w_rot = vel[3:]
+            np.add(t.root_vel_local[k, 3:], der[1], w_rot)
             mujoco.mju_negQuat(self._q_conj, q_target)
-            mujoco.mju_rotVecQuat(self._v_local, v_lin, self._q_conj)
-            ctrl = self._root_ctrl
-            ctrl[:3] = self._v_local * self._root_lead[0]
-            ctrl[3:] = w_rot * self._root_lead[1]
+            mujoco.mju_rotVecQuat(vel[:3], v_lin, self._q_conj)
+            self._root_ctrl[:] = vel * self._lead6
         e = self._root_err
         if strength > 0.0:
             if g.feedforward:
@@ -546,7 +557,7 @@ class Simulation:
             else:
                 ff = np.zeros(6)
             if not tracking:
-                ff += (inertia[:, None] * dder).ravel()
+                ff += self._root_inertia6 * dder.ravel()
             if g.adaptive and mrac.LOAD_RATE:
                 ff += self.servo.load[nj:].ravel()
             if adapt:
@@ -618,7 +629,7 @@ class Simulation:
         if self._limb_yielding:
             give = self._limb_give
             give *= self._limb_give_decay
-            if give.max() <= 1e-6:  # back to full strength: exactly, so the gains stop changing
+            if self.k >= self._give_until:  # back to full strength: exactly, so the gains stop changing
                 give[:] = 0.0
                 self._limb_yielding = False
         if d.ncon and self._in_scene and self.k % HIT_EVERY == 0:
@@ -629,8 +640,11 @@ class Simulation:
             if len(rows):
                 # Elliptic cones keep each contact's normal force in its first constraint row (none: -1).
                 addr = contact.efc_address.take(rows)
-                normal = np.abs(d.efc_force.take(np.maximum(addr, 0)))
-                normal *= addr >= 0
+                if addr.min() >= 0:
+                    normal = np.abs(d.efc_force.take(addr))
+                else:
+                    normal = np.abs(d.efc_force.take(np.maximum(addr, 0)))
+                    normal *= addr >= 0
                 # A touch lighter than a limb's threshold neither gives nor knocks (the root's is higher).
                 if normal.max() > self._limb_yield_force:
                     # Standing on a prop or a ledge is support, not a blow: skip upward-facing contacts
@@ -643,11 +657,12 @@ class Simulation:
                         struck = blow & (normal > self._limb_yield_force)
                         if struck.any():
                             # The limbs that struck give: every joint between them and the root.
-                            own = np.where(second == _OWN, geoms[rows, 1], geoms[rows, 0])[struck]
-                            chain = self._carries[self.model.geom_bodyid[own]].any(axis=0)
-                            give = self._limb_give
-                            give[chain] = np.maximum(give[chain], 1.0 - YIELD_LIMB)
+                            hits = rows[struck]
+                            own = geoms.ravel().take(2 * hits + (second[struck] == _OWN))
+                            np.maximum(self._limb_give, self._geom_give.take(own, axis=0).max(axis=0),
+                                       self._limb_give)
                             self._limb_yielding = True
+                            self._give_until = self.k + self._give_steps
         # Losing the ground the capture stands on (walking off a ledge) also lets go: a puppet held up
         # in the air is not a stunt. A fall shows over several steps; looking every few keeps the ray
         # casts cheap.
@@ -688,7 +703,7 @@ class Simulation:
             self.eps[nj], self.deps[nj] = self._anchor, 0.0
         # While a part is (nearly) limp the model waits with it, so getting back follows the settling time.
         if self._any_weak[k] or self._yield < 0.5:
-            weak = self._weak[k]
+            weak = self._weak[k] if self._joint_weak[k] else None
             self._seed_model(weak, k, root=bool(self._root_weak[k]) or self._yield < 0.5)
             if self._knocked:
                 self._anchor = self.eps[self._nj].copy()
