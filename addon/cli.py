@@ -45,7 +45,8 @@ _OVERRIDES = {
 _SETTING_FIELDS = ("body_mass", "joint_stiffness", "joint_damping", "root_stiffness", "root_damping",
                    "use_root_actuator", "joint_strength", "friction", "blend_in", "blend_out",
                    "gain_mode", "settling_time", "root_settling_time", "root_strength", "recover_frames",
-                   "part_strength", "part_settling_time", "bone_parts", "impact_scale", "limb_collisions")
+                   "part_strength", "part_settling_time", "bone_parts", "impact_scale", "limb_collisions",
+                   "end_target")
 GAIN_MODES = ("ADAPTIVE", "MANUAL")
 
 
@@ -217,15 +218,15 @@ def _run(args) -> int:
 
     # Validate the merged settings before touching the object (bpy would silently clamp).
     overrides = _overrides(args)
+    handoff = _handoff_props(args, props)
     merged = types.SimpleNamespace(**{f: getattr(props, f) for f in _SETTING_FIELDS})
-    for key, value in overrides.items():
+    for key, value in {**overrides, **handoff}.items():
         setattr(merged, key, value)
     try:
         settings = runner.settings_from_props(merged)
     except InvalidSetting as ex:
         raise _Exit(2, str(ex)) from None
 
-    handoff = _handoff_props(args, props)
     kept = {k: getattr(props, k) for k in handoff}
     try:
         for key, value in handoff.items():

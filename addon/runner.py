@@ -45,6 +45,7 @@ def settings_from_props(props) -> SimSettings:
         part_settling_time=tuple(props.part_settling_time),
         part_overrides=tuple((b.name, b.part) for b in props.bone_parts if b.part != "AUTO"),
         impact_scale=getattr(props, "impact_scale", 1.0),
+        end_target=getattr(props, "end_target", "CAPTURE"),
     )
 
 

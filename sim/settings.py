@@ -26,6 +26,7 @@ class SimSettings:
     part_settling_time: tuple = (0.0,) * 6      # 0 = the global settling time
     root_strength: float = 1.0
     recover_frames: float = 10.0      # frames before the end where the figure returns to the capture
+    end_target: str = "CAPTURE"       # or "NEXT_MOTION": the recover window keeps the root where it is on the ground
     part_overrides: tuple = ()        # ((bone, group), ...): the user's body-part assignments
     impact_scale: float = 1.0         # multiplies the impulses this figure receives
     limb_collisions: str = "NONE"     # opt-in self-collision: "LEGS" (shins and feet) or "LIMBS" (+ forearms, hands)
@@ -46,10 +47,13 @@ class SimSettings:
         "root_settling_time": (0.02, 5.0), "root_strength": (0.0, 10.0), "recover_frames": (0.0, 10000.0), "impact_scale": (0.0, 100.0),
     }
     GAIN_MODES = ("ADAPTIVE", "MANUAL")
+    END_TARGETS = ("CAPTURE", "NEXT_MOTION")
 
     def __post_init__(self) -> None:
         if self.limb_collisions not in ("NONE", "LEGS", "LIMBS"):
             raise InvalidSetting.choice("limb_collisions", self.limb_collisions, ("NONE", "LEGS", "LIMBS"))
+        if self.end_target not in self.END_TARGETS:
+            raise InvalidSetting.choice("end_target", self.end_target, self.END_TARGETS)
         if self.gain_mode not in self.GAIN_MODES:
             raise InvalidSetting.choice("gain_mode", self.gain_mode, self.GAIN_MODES)
         for name in ("part_strength", "part_settling_time"):

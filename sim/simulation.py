@@ -340,7 +340,9 @@ class Simulation:
             T = (self.ref.steps - k0) * self.ref.dt
             tau = min(1.0, (k + 0.5 - k0) * self.ref.dt / T)
             a, b, c = _blend_out(tau, T)
-            return a[0] * e0 + a[1] * de0, b[0] * e0 + b[1] * de0, c[0] * e0 + c[1] * de0
+            held = self._recover_held
+            e0 = e0 - held
+            return held + a[0] * e0 + a[1] * de0, b[0] * e0 + b[1] * de0, c[0] * e0 + c[1] * de0
         if self._model_zero:
             return self._zeros, self._zeros, self._zeros
         # Outside the recover window the model runs at the nominal frequencies: one matmul.
@@ -365,6 +367,10 @@ class Simulation:
         if phase > 0.0 and self._recover_from is None:
             self._seed_model(np.ones(nj, dtype=bool), k, root=True)
             self._recover_from = (self.eps.copy(), self.deps.copy(), k)
+            self._recover_held = np.zeros_like(self.eps)
+            if self.settings.end_target == "NEXT_MOTION":
+                # The next motion is placed where the figure ends: no pulling back onto the capture's path.
+                self._recover_held[self._nj, :2] = self.eps[self._nj, :2]
         # Strength: global x part for joints, global x root for the root. The recover window leaves
         # strength to the animator (a ragdoll ending stays one) and stiffens what is there.
         s_root = float(self._s_root[k]) * self._yield

@@ -83,3 +83,29 @@ def test_hand_off_needs_a_recover_window():
     layer = pipeline.ControllerLayer("walk", ref, np.ones(ref.steps + 1), np.ones(len(cap.skeleton) - 1, bool))
     with pytest.raises(errors.InvalidSetting, match="Recover to at least"):
         pipeline.controller_targets(cap.skeleton, [layer], sim.SimSettings(recover_frames=0), next_motion=nxt)
+
+
+@pytest.mark.parametrize("end_target", ["CAPTURE", "NEXT_MOTION"])
+def test_a_knocked_figure_hands_off_where_it_is(end_target):
+    """Knocked 0.5 m sideways as the recover window opens: returning to the capture pulls it back onto
+    the capture's path, handing off into a next motion leaves it where it is on the ground."""
+    import mujoco
+    cap, ref, nxt = _setup(4.0)
+    s = sim.SimSettings(recover_frames=15, end_target=end_target)
+    full = np.ones(len(cap.skeleton) - 1, bool)
+    layer = pipeline.ControllerLayer("walk", ref, np.ones(ref.steps + 1), full)
+    targets, _ = pipeline.controller_targets(cap.skeleton, [layer], s,
+                                             next_motion=nxt if end_target == "NEXT_MOTION" else None)
+    job = pipeline.prepare(*cap.args(), s, targets=targets)
+    job.advance(job.recover_start)
+    side = np.array([0.0, 0.5, 0.0])
+    job.data.qpos[job.h.root_qpos[:3]] += side
+    mujoco.mj_forward(job.model, job.data)
+    job.run()
+    K = ref.steps
+    end = job.result().body_pos[K, 0]
+    gap = end[:2] - targets.reference.root_pos[K, :2]
+    if end_target == "CAPTURE":
+        assert np.linalg.norm(gap) < 0.03, gap
+    else:
+        assert np.linalg.norm(gap - side[:2]) < 0.03, gap
