@@ -203,8 +203,11 @@ class Simulation:
         self._strength_changed[1:] = np.any(self._s_joint[1:] != self._s_joint[:-1], axis=1)
         self._gains_dirty = True
         self._unit_dirty = True
-        self._unit_gains = self._strength = self._kcache = None
+        self._unit_gains = self._frequency_factors = self._strength = self._kcache = None
+        # Model-following errors and rates for adaptation, joints then root; the root's rows are
+        # written in place by _control_root.
         self._e_all, self._de_all = np.zeros((nj + 2, 3)), np.zeros((nj + 2, 3))
+        self._e_joints, self._de_joints = self._e_all[:nj].reshape(-1), self._de_all[:nj].reshape(-1)
         self._active = np.zeros(nj + 2, dtype=bool)
         self._none_over = np.zeros(nj, dtype=bool)  # no joint at its torque limit
         self._limit_of = None  # the torque limits the per-dof inverse below was made from
@@ -236,7 +239,11 @@ class Simulation:
         self._limb_yielding = False  # some joint still gives (the give is exactly 0 otherwise)
         self._was_yielding = False
         # Strong enough to be held up, per step: a weaker figure is let fall anyway.
-        self._strong = (self._s_root >= 0.5) & ~self._weak.all(axis=1)
+        strong = (self._s_root >= 0.5) & ~self._weak.all(axis=1)
+        # The per-step flags and the root's strength read every step, as Python lists (indexing numpy
+        # for one scalar costs more).
+        self._per_step = _PerStep(self._s_root.tolist(), self._strength_changed.tolist(), self._any_weak.tolist(),
+                                  strong.tolist())
         self._limb_give_decay = np.exp(-self.gains.omega * reference.dt / 2.0)
         # Per geom of this figure: the give a blow on it leaves in each joint (those carrying it).
         self._geom_give = (1.0 - YIELD_LIMB) * self._carries[self.model.geom_bodyid]
@@ -246,8 +253,7 @@ class Simulation:
         self._give_until = 0
         self._limb_yield_force = YIELD_LIMB_FORCE_G * 9.81 * humanoid.total_mass
         self._q_target, self._q_conj = np.zeros(4), np.zeros(4)
-        self._root_err = np.zeros((2, 3))
-        self._root_derr = np.zeros((2, 3))
+        self._root_err, self._root_derr = self._e_all[nj:], self._de_all[nj:]
         self._lead6 = np.zeros(6)
         self._root_unit_kp, self._root_unit_kv, self._root_inertia6 = np.zeros(6), np.zeros(6), np.zeros(6)
         self._root_vel6 = np.zeros(6)
@@ -367,7 +373,7 @@ class Simulation:
             self._recover_from = (self.eps.copy(), self.deps.copy(), k)
         # Strength: global x part for joints, global x root for the root. The recover window leaves
         # strength to the animator (a ragdoll ending stays one) and stiffens what is there.
-        s_root = float(self._s_root[k]) * self._yield
+        s_root = self._per_step.s_root[k] * self._yield
         omega = g.omega_all
         if phase > 0.0:
             # Stiffen as the window closes, but not past what a 100 Hz loop holds.
@@ -387,33 +393,7 @@ class Simulation:
         err = self._joint_error(q_m)
         w_now = self._joint_qvel()
         inertia = self.servo.inertia[:nj] if g.adaptive else g.inertia
-        # Gains kp = s I w^2, kv = 2 zeta s I w: the unit gains (s = 1) change with adaptation and in the
-        # recover window, the strength s with the schedule and a yielding limb; each is redone only then.
-        if phase > 0.0 or self._unit_dirty:
-            wj = omega[:nj]
-            unit_kp = inertia * wj * wj
-            self._unit_gains = unit_kp, unit_kp.repeat(3), (2.0 * g.zeta * inertia * wj).repeat(3)
-            self._unit_dirty = False
-            self._gains_dirty = True
-        yielding = self._limb_yielding
-        if yielding or self._was_yielding or self._strength_changed[k] or self._strength is None:
-            s_joint = self._s_joint[k] * (1.0 - self._limb_give) if yielding else self._s_joint[k]
-            full = bool((s_joint == 1.0).all())  # full strength: the unit gains as they are
-            # Joints strong enough (and heavy enough) to adapt their estimates.
-            self._strength = s_joint, None if full else s_joint.repeat(3), (s_joint >= 0.5) & g.adapts
-            self._gains_dirty = True
-        self._was_yielding = yielding
-        s_joint, s_dof, may_adapt = self._strength
-        if self._gains_dirty:
-            unit_kp, unit_kp_dof, unit_kv_dof = self._unit_gains
-            if s_dof is None:
-                kp, kp_dof, kv_track_dof = unit_kp, unit_kp_dof, unit_kv_dof
-            else:
-                kp, kp_dof, kv_track_dof = s_joint * unit_kp, s_dof * unit_kp_dof, s_dof * unit_kv_dof
-            self._kcache = kp, kp_dof, kv_track_dof, np.maximum(kv_track_dof, g.kv_floor_dof)
-            self._mj_dirty = True
-            self._gains_dirty = False
-        kp, kp_dof, kv_track_dof, kv_dof = self._kcache
+        (kp, kp_dof, kv_track_dof, kv_dof), (s_joint, s_dof, may_adapt) = self._joint_gains(k, phase, omega, inertia)
         # tau = kp err + kv (w_m - w) + ff, with -kv w left to MuJoCo's implicit joint damping; the
         # passive floor of the damping pulls towards rest, not towards the model.
         ff = kv_track_dof * w_m
@@ -461,8 +441,7 @@ class Simulation:
         self._set_joint_spring(target)
         self._set_joint_force(ff)
 
-        root_e, root_de = self._control_root(k, s_root, phase, omega[nj:], e_m[nj:], de_m[nj:], dde_m[nj:],
-                                             tracking)
+        self._control_root(k, s_root, phase, omega, None if tracking else (e_m, de_m, dde_m))
         if g.adaptive and k % ADAPT_EVERY == 0:
             # A blocked limb (foot on the floor, hand on a wall) is not a heavy one: joints carrying a
             # contact, saturated, limp or in the recover window hold their estimates.
@@ -475,12 +454,9 @@ class Simulation:
                     active[:nj] &= ~self._carries[touching].any(axis=0)
             else:
                 active[:] = False
-            e_all, de_all = self._e_all, self._de_all
-            e_all[:nj] = err.reshape(nj, 3)
-            e_all[nj:] = root_e
-            de_all[:nj] = (w_m - w_now).reshape(nj, 3)
-            de_all[nj:] = root_de
-            self.servo.update(omega, e_all, de_all, None, ADAPT_EVERY * self.ref.dt, active,
+            self._e_joints[:] = err
+            np.subtract(w_m, w_now, self._de_joints)
+            self.servo.update(omega, self._e_all, self._de_all, None, ADAPT_EVERY * self.ref.dt, active,
                               None if tracking else dde_m)
             self._unit_dirty = True
             # The root's estimates mostly stay in the dead zone at their nominal value: its gains are
@@ -498,26 +474,74 @@ class Simulation:
                 d.xfrc_applied[body, :3] += force
                 self._hit_bodies.append(body)
 
-    def _control_root(self, k: int, strength: float, phase: float, omega: np.ndarray, er, der, dder,
-                      tracking: bool):
-        """The root virtual actuator; returns its model-following errors (2, 3) for adaptation."""
+    def _joint_gains(self, k: int, phase: float, omega: np.ndarray, inertia: np.ndarray):
+        """((kp per joint, kp, kv_track, kv per dof), (strength per joint, per dof or None, may adapt)).
+
+        kp = s I w^2 and kv = 2 zeta s I w: the unit gains (s = 1) change with adaptation and in the
+        recover window, the strength s with the schedule and a yielding limb; each part is redone only
+        then. kv is floored (a limp limb keeps a hint of viscosity); kv_track is what the model asks.
+        """
+        g, nj = self.gains, self._nj
+        if phase > 0.0 or self._unit_dirty:
+            factors = self._frequency_factors
+            if phase > 0.0 or factors is None:
+                wj = omega[:nj]
+                w2 = wj * wj
+                factors = w2, w2.repeat(3), (2.0 * g.zeta * wj).repeat(3)
+                # The nominal frequencies' factors are kept; the recover window's change every step.
+                self._frequency_factors = None if phase > 0.0 else factors
+            w2, w2_dof, damping_dof = factors
+            inertia_dof = inertia.repeat(3)
+            self._unit_gains = inertia * w2, inertia_dof * w2_dof, inertia_dof * damping_dof
+            self._unit_dirty = False
+            self._gains_dirty = True
+        yielding = self._limb_yielding
+        if yielding or self._was_yielding or self._per_step.strength_changed[k] or self._strength is None:
+            s_joint = self._s_joint[k] * (1.0 - self._limb_give) if yielding else self._s_joint[k]
+            full = bool((s_joint == 1.0).all())  # full strength: the unit gains as they are
+            # Joints strong enough (and heavy enough) to adapt their estimates.
+            self._strength = s_joint, None if full else s_joint.repeat(3), (s_joint >= 0.5) & g.adapts
+            self._gains_dirty = True
+        self._was_yielding = yielding
+        if self._gains_dirty:
+            s_joint, s_dof, _ = self._strength
+            unit_kp, unit_kp_dof, unit_kv_dof = self._unit_gains
+            if s_dof is None:
+                kp, kp_dof, kv_track_dof = unit_kp, unit_kp_dof, unit_kv_dof
+            else:
+                kp, kp_dof, kv_track_dof = s_joint * unit_kp, s_dof * unit_kp_dof, s_dof * unit_kv_dof
+            self._kcache = kp, kp_dof, kv_track_dof, np.maximum(kv_track_dof, g.kv_floor_dof)
+            self._mj_dirty = True
+            self._gains_dirty = False
+        return self._kcache, self._strength
+
+    def _control_root(self, k: int, strength: float, phase: float, omega: np.ndarray, model) -> None:
+        """The root virtual actuator; on adaptation steps it also leaves its model-following errors in
+        ``_root_err`` and ``_root_derr`` (rows of ``_e_all`` and ``_de_all``).
+
+        ``model``: the reference model's (errors, rates, accelerations) for every row, or None while
+        it is the capture itself.
+        """
         t, g = self.targets, self.gains
         nj = self._nj
+        tracking = model is None
         if tracking:
             q_target = t.root_quat[k]
             self._mocap_pos[:] = t.root_pos[k]
         else:
+            er, der, dder = model[0][nj:], model[1][nj:], model[2][nj:]
             q_target = self._q_target
             q_target[:] = t.root_quat[k]
             mujoco.mju_quatIntegrate(q_target, er[1], 1.0)
             self._mocap_pos[:] = t.root_pos[k] + er[0]
         self._mocap_quat[:] = q_target
-        inertia = self.servo.inertia[nj:] if g.adaptive else g.root_inertia
         # Unit gains (strength 1) follow the recover window's stiffening (a function of phase) and
         # adaptation (which clears the key); the actuators' coefficients also follow strength.
         if phase != self._root_key:
             # Two numbers each (linear, angular): Python floats beat numpy calls here.
-            (i_lin, i_ang), (w_lin, w_ang), (z_lin, z_ang) = inertia.tolist(), omega.tolist(), g.root_zeta.tolist()
+            inertia = self.servo.inertia[nj:] if g.adaptive else g.root_inertia
+            (i_lin, i_ang), (w_lin, w_ang) = inertia.tolist(), omega[nj:].tolist()
+            z_lin, z_ang = g.root_zeta.tolist()
             kp_lin, kp_ang = i_lin * w_lin * w_lin, i_ang * w_ang * w_ang
             kv_lin, kv_ang = 2.0 * z_lin * i_lin * w_lin, 2.0 * z_ang * i_ang * w_ang
             self._root_unit_kp[:] = (kp_lin,) * 3 + (kp_ang,) * 3
@@ -561,7 +585,7 @@ class Simulation:
             if g.adaptive and mrac.LOAD_RATE:
                 ff += self.servo.load[nj:].ravel()
             if adapt:
-                e[0] = t.root_pos[k] + er[0] - self._root_qpos[:3]
+                e[0] = (t.root_pos[k] if tracking else t.root_pos[k] + er[0]) - self._root_qpos[:3]
                 mujoco.mju_subQuat(e[1], q_target, self._root_qpos[3:])
             # Like the actuator's force range, the virtual force has a ceiling.
             if strength != 1.0:
@@ -576,12 +600,10 @@ class Simulation:
             self._root_force[:] = ff
         else:
             self._root_force[:] = 0.0
-        de = self._root_derr
         if adapt:
-            qv = self._root_qvel
-            de[0] = v_lin - qv[:3]
-            de[1] = w_rot - qv[3:]
-        return e, de
+            qv, de = self._root_qvel, self._root_derr
+            np.subtract(v_lin, qv[:3], de[0])
+            np.subtract(w_rot, qv[3:], de[1])
 
     def _capture_support(self) -> np.ndarray:
         """(K+1, feet): is each foot geom on the capture's floor at each control step?"""
@@ -666,7 +688,7 @@ class Simulation:
         # Losing the ground the capture stands on (walking off a ledge) also lets go: a puppet held up
         # in the air is not a stunt. A fall shows over several steps; looking every few keeps the ray
         # casts cheap.
-        falling = (self._in_scene and self.k % SUPPORT_EVERY == 0 and self._strong[min(self.k, self.ref.steps)]
+        falling = (self._in_scene and self.k % SUPPORT_EVERY == 0 and self._per_step.strong[min(self.k, self.ref.steps)]
                    and self._unsupported())
         if hit > self._yield_force or falling:
             self._yield = YIELD_FLOOR
@@ -702,7 +724,7 @@ class Simulation:
                 self._anchor[2] -= self._support_gap * self._settle_rate
             self.eps[nj], self.deps[nj] = self._anchor, 0.0
         # While a part is (nearly) limp the model waits with it, so getting back follows the settling time.
-        if self._any_weak[k] or self._yield < 0.5:
+        if self._per_step.any_weak[k] or self._yield < 0.5:
             weak = self._weak[k] if self._joint_weak[k] else None
             self._seed_model(weak, k, root=bool(self._root_weak[k]) or self._yield < 0.5)
             if self._knocked:
@@ -793,7 +815,6 @@ class Simulation:
         a0 = int(h.root_actuators[0])
         if not np.array_equal(h.root_actuators, a0 + np.arange(6)):
             raise AssertionError("root actuators must be consecutive")
-        self._acts = slice(a0, a0 + 6)
         self._act_kp = m.actuator_gainprm[a0:a0 + 6, 0]
         self._act_bias_p = m.actuator_biasprm[a0:a0 + 6, 1]
         self._act_bias_v = m.actuator_biasprm[a0:a0 + 6, 2]
@@ -891,6 +912,14 @@ def _log_relative(q: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 
 _CONJ = np.array([1.0, -1.0, -1.0, -1.0])
+
+
+@dataclass(frozen=True)
+class _PerStep:
+    s_root: list
+    strength_changed: list
+    any_weak: list
+    strong: list
 
 
 @dataclass

@@ -92,6 +92,10 @@ def add_colliders(spec: mujoco.MjSpec, colliders: list[Collider], characters: in
     world = World(colliders)
     if colliders:
         spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_REFSAFE
+        # Among changing contacts the previous step's solution is a poor start: Newton from the
+        # unconstrained acceleration converges to the same solution in less time (about 7 % of the
+        # stepping in a scene with a pile of boxes).
+        spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_WARMSTART
     if any(c.role == "DYNAMIC" for c in colliders):
         # A prop at rest (a box on the floor, a stack before anyone comes by) sleeps: MuJoCo drops it from
         # collision and the solver until something awake touches it or a force is applied to it. The
