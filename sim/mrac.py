@@ -172,4 +172,3 @@ class AdaptiveServo:
             gamma_d = (LOAD_RATE * ADAPT_RATE * dt) * self.nominal * (omega * omega) * (keep * active)
             self.load += gamma_d[:, None] * s - (LEAKAGE * dt) * active[:, None] * self.load
             np.clip(self.load, -self._load_cap, self._load_cap, out=self.load)
-

@@ -247,9 +247,11 @@ class Simulation:
         self._limb_give_decay = np.exp(-self.gains.omega * reference.dt / 2.0)
         # Per geom of this figure: the give a blow on it leaves in each joint (those carrying it).
         self._geom_give = (1.0 - YIELD_LIMB) * self._carries[self.model.geom_bodyid]
-        # Steps for the slowest joint's give to fade from a blow's to below 1e-6, when it snaps to 0.
+        # Steps for the slowest joint's give to fade from a blow's to below 1e-6, when it snaps to 0
+        # (a joint without stiffness never gets its strength back).
         slowest = float(self._limb_give_decay.max()) if nj else 0.5
-        self._give_steps = int(math.ceil(math.log(1e-6 / (1.0 - YIELD_LIMB)) / math.log(slowest)))
+        self._give_steps = (int(math.ceil(math.log(1e-6 / (1.0 - YIELD_LIMB)) / math.log(slowest)))
+                            if slowest < 1.0 else K + 1)
         self._give_until = 0
         self._limb_yield_force = YIELD_LIMB_FORCE_G * 9.81 * humanoid.total_mass
         self._q_target, self._q_conj = np.zeros(4), np.zeros(4)
