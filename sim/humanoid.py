@@ -151,7 +151,11 @@ def build_scene(characters: list[CharacterModelInput], colliders=(), *, control_
         floor = spec.worldbody.add_geom(name=FLOOR, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05],
                                         contype=ct, conaffinity=ca,
                                         friction=[characters[0].friction, 0.005, 0.0001],
-                                        rgba=[0.5, 0.55, 0.6, 1], solref=CONTACT_SOLREF)
+                                        rgba=[0.5, 0.55, 0.6, 1], solref=CONTACT_SOLREF,
+                                        # The floor takes the other geom's softness: a figure's is the floor's
+                                        # own, a prop's is the prop stiffness of world.PROP_SOLREF. Mixed, a
+                                        # box leaning on its edge creeps at mm/s and never sleeps.
+                                        solmix=0.0)
     model = spec.compile()
     floor_z = 0.0
     if ground == "CAPTURE":
