@@ -163,10 +163,9 @@ def sample_motion(scene, obj, base: rig.RigSamples, action, offset: float, speed
         a_lo, a_hi = (int(v) for v in (np.ceil(rig.animation_range(obj)[0]), np.floor(rig.animation_range(obj)[1])))
     first = int(np.clip(np.floor(src(lo_scene)) - 1, a_lo, a_hi))
     last = int(np.clip(np.ceil(src(hi_scene)) + 1, a_lo, a_hi))
-    single = last <= first
-    if single:
-        last = min(first + 1, a_hi) if first < a_hi else first
-        first = last - 1 if last > a_lo else first
+    held = first if last <= first else None  # the whole span lies past one end: that end's pose holds
+    if held is not None:
+        first, last = (held, held + 1) if held < a_hi else (held - 1, held)
     if action is None:
         from .runner import _sample_without_previous_bake
         samples = _sample_without_previous_bake(scene, obj, first, last)
@@ -176,8 +175,9 @@ def sample_motion(scene, obj, base: rig.RigSamples, action, offset: float, speed
     world = np.einsum("fij,fnjk->fnik", samples.object_matrices, samples.pose_matrices[:, base.sim_bones])
     rot, heads = world[:, :, :3, :3] / base.scale, world[:, :, :3, 3]
     scene_frames = f0 + (samples.frames - f0 - offset) / speed
-    if single:
-        rot, heads, scene_frames = rot[:1], heads[:1], scene_frames[:1]
+    if held is not None:
+        i = int(np.flatnonzero(samples.frames == held)[0])
+        rot, heads, scene_frames = rot[i:i + 1], heads[i:i + 1], scene_frames[i:i + 1]
     # Hold the ends: the motion stands still where the action (or the needed span) runs out.
     lo_pad, hi_pad = min(f0, scene_frames[0]) - 1.0, max(float(frame_end), scene_frames[-1]) + 1.0
     if scene_frames[0] > f0:

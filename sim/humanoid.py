@@ -16,7 +16,7 @@ import numpy as np
 from . import anthropometry as anth
 from .anthropometry import ROOT_FORCE_G, ROOT_TORQUE
 from . import quat
-from .body_parts import GROUPS, BonePart, recognise
+from .body_parts import BonePart, bone_groups, recognise
 from .errors import InvalidSetting, InvalidSkeleton
 from .skeleton import Skeleton
 
@@ -190,12 +190,7 @@ def _add_character(spec: mujoco.MjSpec, inp: CharacterModelInput, prefix: str, b
     height = figure_height(skeleton, world_heads) + anth.HEAD_TOP
     scale = height / anth.REFERENCE_HEIGHT
     parts = recognise(skeleton.names, skeleton.parents, world_heads[0])
-    groups = [p.group for p in parts]
-    for bone, group in (inp.part_overrides or {}).items():
-        if group not in GROUPS:
-            raise InvalidSetting.choice(f"body part of bone '{bone}'", group, GROUPS)
-        if bone in skeleton.index:  # bones that are not simulated have nothing to assign
-            groups[skeleton.index[bone]] = group
+    groups = bone_groups(skeleton.names, skeleton.parents, world_heads[0], inp.part_overrides)
 
     rest = skeleton.rest_rotations
     geoms_per_bone = [_bone_geoms(i, skeleton, parts, scale, world_rot, world_heads) for i in range(n)]

@@ -190,3 +190,26 @@ def test_offset_and_speed_retime_a_layer(empty_file, shared_data, addon, source)
     err, plain = angle_deg(baked[:, moving], retimed[:, moving]).mean(), angle_deg(baked[:, moving], as_is[:, moving]).mean()
     print(f"{source} layer, offset 10, speed 0.5: {err:.2f} deg from the retimed capture, {plain:.2f} from the capture")
     assert err < 3.0 and plain > 3 * err
+
+
+def test_a_layer_past_its_action_holds_the_end_pose(empty_file, shared_data, addon):
+    """Offset far past the action's end: the layer holds the action's last pose over the whole range."""
+    folder = shared_data / "bvh" / BANDAI
+    walk = import_bvh(folder / "dataset-1_walk_normal_001.bvh")
+    punch = import_bvh(folder / "dataset-1_punch_normal_001.bvh")
+    select(walk)
+    props = walk.stunt_double
+    bpy.ops.stunt_double.layer_add()
+    bpy.ops.stunt_double.layer_add()
+    props.layers[0].parts = {'LEG_L', 'LEG_R', 'SPINE', 'HEAD'}
+    layer = props.layers[1]
+    layer.action, layer.parts, layer.drives_root = punch.animation_data.action, {'ARM_L', 'ARM_R'}, False
+    layer.frame_offset = 5000.0
+    assert bpy.ops.stunt_double.simulate_range(frame_start=2, frame_end=90) == {"FINISHED"}
+    _, arms = part_masks(addon, walk)
+    baked = local_rotations(walk, np.arange(20, 80, 10))[:, arms]
+    last = int(punch.animation_data.action.frame_range[1])
+    held = local_rotations(punch, [last])[:, arms]
+    err = angle_deg(baked, np.repeat(held, len(baked), axis=0)).mean()
+    print(f"layer 5000 frames past its action: arms {err:.2f} deg from the action's last pose")
+    assert err < 5.0
