@@ -213,3 +213,33 @@ def test_a_layer_past_its_action_holds_the_end_pose(empty_file, shared_data, add
     err = angle_deg(baked, np.repeat(held, len(baked), axis=0)).mean()
     print(f"layer 5000 frames past its action: arms {err:.2f} deg from the action's last pose")
     assert err < 5.0
+
+
+def test_layers_panel_draws_the_stack_and_the_hand_off(empty_file, shared_data, addon):
+    from test_ui_operators import _draw, _Layout
+    walk = import_bvh(shared_data / "bvh" / BANDAI / "dataset-1_walk_normal_001.bvh")
+    log = _draw("STUNT_DOUBLE_PT_layers")
+    labels = [x[1] for x in log if x[0] == "label"]
+    assert not any(x.startswith("Stunt Double:") for x in labels), labels  # no swallowed exception
+    assert "No layers: the figure tracks its animation" in labels
+    assert ("operator", "stunt_double.layer_add") in log and ("prop", "end_target") in log
+    bpy.ops.stunt_double.layer_add()
+    bpy.ops.stunt_double.layer_add()
+    walk.stunt_double.end_target = 'NEXT_MOTION'
+    log = _draw("STUNT_DOUBLE_PT_layers")
+    props = {x[1] for x in log if x[0] == "prop"}
+    assert {"source", "action", "weight", "gain_scale", "frame_offset", "speed", "drives_root", "parts",
+            "next_action", "next_frame", "recover_frames"} <= props, props
+    for operator in ("stunt_double.layer_remove", "stunt_double.layer_move"):
+        assert ("operator", operator) in log
+    row = []
+    ul = bpy.types.STUNT_DOUBLE_UL_layers
+    item = walk.stunt_double.layers[1]
+    ul.draw_item(None, bpy.context, _Layout(row), walk.stunt_double, item, 0, walk.stunt_double, "layers_index", 1, 0)
+    assert ("label", "(no action)") in row and ("prop", "weight") in row
+    # Reordering and removing through the operators.
+    walk.stunt_double.layers_index = 1
+    assert bpy.ops.stunt_double.layer_move(direction='UP') == {"FINISHED"}
+    assert walk.stunt_double.layers[0].name == "Layer 2" and walk.stunt_double.layers_index == 0
+    assert bpy.ops.stunt_double.layer_remove() == {"FINISHED"}
+    assert [l.name for l in walk.stunt_double.layers] == ["Animation"]
