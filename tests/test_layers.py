@@ -243,3 +243,29 @@ def test_layers_panel_draws_the_stack_and_the_hand_off(empty_file, shared_data, 
     assert walk.stunt_double.layers[0].name == "Layer 2" and walk.stunt_double.layers_index == 0
     assert bpy.ops.stunt_double.layer_remove() == {"FINISHED"}
     assert [l.name for l in walk.stunt_double.layers] == ["Animation"]
+
+
+def test_a_bone_collection_masks_a_layer(empty_file, shared_data, addon):
+    folder = shared_data / "bvh" / BANDAI
+    walk = import_bvh(folder / "dataset-1_walk_normal_001.bvh")
+    if not hasattr(walk.data, "collections"):
+        pytest.skip("bone collections are Blender 4.0+")
+    punch = import_bvh(folder / "dataset-1_punch_normal_001.bvh")
+    select(walk)
+    _, arms = part_masks(addon, walk)
+    names = [pb.name for pb in walk.pose.bones]
+    collection = walk.data.collections.new("Punching arms")
+    for i in range(len(names)):
+        if arms[i]:
+            collection.assign(walk.data.bones[names[i]])
+    props = walk.stunt_double
+    bpy.ops.stunt_double.layer_add()
+    bpy.ops.stunt_double.layer_add()
+    props.layers[0].parts = {'LEG_L', 'LEG_R', 'SPINE', 'HEAD'}
+    layer = props.layers[1]
+    layer.action, layer.parts, layer.drives_root = punch.animation_data.action, set(), False
+    layer.bone_collection = "Punching arms"
+    assert bpy.ops.stunt_double.simulate_range(frame_start=2, frame_end=90) == {"FINISHED"}
+    frames = np.arange(10, 80, 5)
+    baked = local_rotations(walk, frames)[:, arms]
+    assert angle_deg(baked, local_rotations(punch, frames)[:, arms]).mean() < 5.0
