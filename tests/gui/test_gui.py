@@ -180,7 +180,8 @@ def gui():
     root = Path(tempfile.mkdtemp(prefix="stunt_double_gui_"))
     import synth_bvh
 
-    bvh = synth_bvh.write_bvh(synth_bvh.generate(motion="walk", duration=4.0, fps=30, naming="mixamo"),
+    # Long enough that the modal run spans several timer slices however fast the simulation gets.
+    bvh = synth_bvh.write_bvh(synth_bvh.generate(motion="walk", duration=15.0, fps=30, naming="mixamo"),
                               root / "walk.bvh")
     blend = root / "start.blend"
     subprocess.run(["blender", "-b", "--factory-startup", "--python-expr",
