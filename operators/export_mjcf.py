@@ -8,7 +8,7 @@ from bpy_extras.io_utils import ExportHelper
 
 from ..addon import runner
 from ..sim.errors import StuntDoubleError
-from .simulate import check_editable, default_output_path, poll_active_object, resolve_output_path
+from .simulate import check_editable, invoke_file_browser, poll_active_object, requested_output_path
 
 
 class STUNT_DOUBLE_OT_export_mjcf(bpy.types.Operator, ExportHelper):
@@ -32,18 +32,13 @@ armature, e.g. to inspect it in MuJoCo's viewer"""
         return poll_active_object(cls, context)
 
     def invoke(self, context, event):
-        if bpy.app.background or context.window is None:
-            return self.execute(context)
-        if not self.filepath:
-            self.filepath = default_output_path(context, "_humanoid", self.filename_ext)
-        return ExportHelper.invoke(self, context, event)
+        return invoke_file_browser(self, context, event, "_humanoid")
 
     def execute(self, context):
         obj = context.active_object
-        if not self.filepath:
-            self.report({'ERROR'}, "no file path given: choose where to write the MJCF file")
+        path = requested_output_path(self, "the MJCF file")
+        if path is None:
             return {'CANCELLED'}
-        path = resolve_output_path(self.filepath, self.filename_ext)
         folder = os.path.dirname(path) or "."
         if not os.path.isdir(folder):
             self.report({'ERROR'}, f"cannot write {path}: the folder {folder} does not exist")

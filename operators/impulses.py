@@ -4,12 +4,7 @@ from __future__ import annotations
 import bpy
 from bpy.props import IntProperty
 
-from .simulate import poll_active_object
-
-
-def _armature(context):
-    obj = getattr(context, "active_object", None)
-    return obj if obj is not None and obj.type == 'ARMATURE' else None
+from .simulate import active_armature, poll_armature
 
 
 def _default_bone(obj) -> str:
@@ -36,15 +31,10 @@ class STUNT_DOUBLE_OT_impulse_add(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        if _armature(context) is not None:
-            return True
-        poll_active_object(cls, context)
-        if hasattr(cls, "poll_message_set"):
-            cls.poll_message_set("Select the armature that receives the hit")
-        return False
+        return poll_armature(cls, context, "Select the armature that receives the hit")
 
     def execute(self, context):
-        obj = _armature(context)
+        obj = active_armature(context)
         props = obj.stunt_double
         item = props.impulses.add()
         item.frame = float(context.scene.frame_current)
@@ -66,11 +56,11 @@ class STUNT_DOUBLE_OT_impulse_remove(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        obj = _armature(context)
+        obj = active_armature(context)
         return obj is not None and len(obj.stunt_double.impulses) > 0
 
     def execute(self, context):
-        props = _armature(context).stunt_double
+        props = active_armature(context).stunt_double
         index = props.impulses_index if self.index < 0 else self.index
         if not 0 <= index < len(props.impulses):
             self.report({'ERROR'}, f"there is no impulse {index}")

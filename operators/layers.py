@@ -4,12 +4,7 @@ from __future__ import annotations
 import bpy
 from bpy.props import EnumProperty
 
-from .simulate import poll_active_object
-
-
-def _armature(context):
-    obj = getattr(context, "active_object", None)
-    return obj if obj is not None and obj.type == 'ARMATURE' else None
+from .simulate import active_armature, poll_armature
 
 
 class STUNT_DOUBLE_OT_layer_add(bpy.types.Operator):
@@ -21,15 +16,10 @@ class STUNT_DOUBLE_OT_layer_add(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        if _armature(context) is not None:
-            return True
-        poll_active_object(cls, context)
-        if hasattr(cls, "poll_message_set"):
-            cls.poll_message_set("Select the armature whose controllers you want to layer")
-        return False
+        return poll_armature(cls, context, "Select the armature whose controllers you want to layer")
 
     def execute(self, context):
-        props = _armature(context).stunt_double
+        props = active_armature(context).stunt_double
         layer = props.layers.add()
         if len(props.layers) == 1:
             layer.name, layer.source = "Animation", 'EVALUATED'
@@ -48,11 +38,11 @@ class STUNT_DOUBLE_OT_layer_remove(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        obj = _armature(context)
+        obj = active_armature(context)
         return obj is not None and len(obj.stunt_double.layers) > 0
 
     def execute(self, context):
-        props = _armature(context).stunt_double
+        props = active_armature(context).stunt_double
         index = props.layers_index
         if not 0 <= index < len(props.layers):
             self.report({'ERROR'}, f"there is no controller layer {index}")
@@ -74,11 +64,11 @@ class STUNT_DOUBLE_OT_layer_move(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        obj = _armature(context)
+        obj = active_armature(context)
         return obj is not None and len(obj.stunt_double.layers) > 1
 
     def execute(self, context):
-        props = _armature(context).stunt_double
+        props = active_armature(context).stunt_double
         index = props.layers_index
         target = index - 1 if self.direction == 'UP' else index + 1
         if not (0 <= index < len(props.layers) and 0 <= target < len(props.layers)):

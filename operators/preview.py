@@ -7,7 +7,7 @@ from bpy_extras.io_utils import ExportHelper
 
 from ..addon import preview
 from ..sim.errors import StuntDoubleError
-from .simulate import check_editable, default_output_path, poll_active_object, resolve_output_path
+from .simulate import check_editable, invoke_file_browser, poll_active_object, requested_output_path
 
 
 class STUNT_DOUBLE_OT_render_preview(bpy.types.Operator, ExportHelper):
@@ -42,18 +42,13 @@ capture (blue, left) beside the simulation (orange, right) in every cell. The sc
         view = getattr(context.scene, "stunt_double_view", None)
         if view is not None and not self.properties.is_property_set("frames"):
             self.frames = view.preview_frames
-        if bpy.app.background or context.window is None:
-            return self.execute(context)
-        if not self.filepath:
-            self.filepath = default_output_path(context, "_preview", self.filename_ext)
-        return ExportHelper.invoke(self, context, event)
+        return invoke_file_browser(self, context, event, "_preview")
 
     def execute(self, context):
         obj = context.active_object
-        if not self.filepath:
-            self.report({'ERROR'}, "no file path given: choose where to write the preview")
+        path = requested_output_path(self, "the preview")
+        if path is None:
             return {'CANCELLED'}
-        path = resolve_output_path(self.filepath, self.filename_ext)
         try:
             check_editable(obj)
             result = preview.render_contact_sheet(context.scene, obj, path, frames=self.frames,

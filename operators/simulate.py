@@ -50,6 +50,21 @@ def poll_active_object(cls, context) -> bool:
     return False
 
 
+def active_armature(context):
+    """The active object if it is an armature, else None."""
+    obj = getattr(context, "active_object", None)
+    return obj if obj is not None and obj.type == 'ARMATURE' else None
+
+
+def poll_armature(cls, context, message: str) -> bool:
+    """An armature is active; otherwise say ``message`` in the button's tooltip."""
+    if active_armature(context) is not None:
+        return True
+    if hasattr(cls, "poll_message_set"):  # Blender 3.0+
+        cls.poll_message_set(message)
+    return False
+
+
 def default_output_path(context, suffix: str, ext: str) -> str:
     """``<object><suffix><ext>`` beside the saved .blend (or relative, if it was never saved)."""
     import os
@@ -63,6 +78,24 @@ def resolve_output_path(filepath: str, ext: str) -> str:
     import os
     path = bpy.path.abspath(filepath)
     return path if os.path.splitext(path)[1] else path + ext
+
+
+def invoke_file_browser(op, context, event, suffix: str):
+    """An exporter's invoke: straight to execute without a window, else the file browser at a default path."""
+    from bpy_extras.io_utils import ExportHelper
+    if bpy.app.background or context.window is None:
+        return op.execute(context)
+    if not op.filepath:
+        op.filepath = default_output_path(context, suffix, op.filename_ext)
+    return ExportHelper.invoke(op, context, event)
+
+
+def requested_output_path(op, what: str) -> str | None:
+    """The exporter's absolute output path, or None after reporting that none was given."""
+    if not op.filepath:
+        op.report({'ERROR'}, f"no file path given: choose where to write {what}")
+        return None
+    return resolve_output_path(op.filepath, op.filename_ext)
 
 
 def _console(message: str) -> None:

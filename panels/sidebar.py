@@ -12,12 +12,7 @@ from ..addon.properties import PART_GROUPS, PART_LABELS
 from ..operators.bone_parts import STUNT_DOUBLE_OT_refresh_bone_parts, auto_part
 from ..operators.clear import STUNT_DOUBLE_OT_clear
 from ..operators.export_mjcf import STUNT_DOUBLE_OT_export_mjcf
-from ..operators.simulate import STUNT_DOUBLE_OT_simulate_range
-
-
-def _armature(context):
-    obj = getattr(context, "active_object", None)
-    return obj if obj is not None and obj.type == 'ARMATURE' else None
+from ..operators.simulate import STUNT_DOUBLE_OT_simulate_range, active_armature
 
 
 def _safe_draw(layout, draw, *args) -> None:
@@ -37,6 +32,17 @@ class _SidebarPanel:
     bl_space_type = 'VIEW_3D'
     bl_region_type = 'UI'
     bl_category = "Stunt Double"
+
+
+class _ArmatureSubPanel(_SidebarPanel):
+    """A closed-by-default section under the main panel, shown while an armature is active."""
+
+    bl_parent_id = "STUNT_DOUBLE_PT_main"
+    bl_options = {'DEFAULT_CLOSED'}
+
+    @classmethod
+    def poll(cls, context):
+        return active_armature(context) is not None
 
 
 class STUNT_DOUBLE_PT_main(_SidebarPanel, bpy.types.Panel):
@@ -162,22 +168,16 @@ def _auto_label(bone_name: str) -> str:
     return "auto: " + PART_LABELS[PART_GROUPS.index(group)]
 
 
-class STUNT_DOUBLE_PT_body_parts(_SidebarPanel, bpy.types.Panel):
+class STUNT_DOUBLE_PT_body_parts(_ArmatureSubPanel, bpy.types.Panel):
     bl_idname = "STUNT_DOUBLE_PT_body_parts"
     bl_label = "Body Parts"
-    bl_parent_id = "STUNT_DOUBLE_PT_main"
-    bl_options = {'DEFAULT_CLOSED'}
-
-    @classmethod
-    def poll(cls, context):
-        return _armature(context) is not None
 
     def draw(self, context):
         _safe_draw(self.layout, _draw_body_parts, context)
 
 
 def _draw_body_parts(layout, context) -> None:
-    obj = _armature(context)
+    obj = active_armature(context)
     if obj is None:
         return
     props = obj.stunt_double
@@ -230,7 +230,7 @@ class STUNT_DOUBLE_PT_last_run(_SidebarPanel, bpy.types.Panel):
 
     @classmethod
     def poll(cls, context):
-        obj = _armature(context)
+        obj = active_armature(context)
         return obj is not None and obj.stunt_double.has_result
 
     def draw(self, context):
@@ -238,7 +238,7 @@ class STUNT_DOUBLE_PT_last_run(_SidebarPanel, bpy.types.Panel):
 
 
 def _draw_last_run(layout, context) -> None:
-    obj = _armature(context)
+    obj = active_armature(context)
     if obj is None:
         return
     props = obj.stunt_double
@@ -264,15 +264,9 @@ class STUNT_DOUBLE_UL_impulses(bpy.types.UIList):
             layout.label(text=f"{ex}", icon='ERROR')
 
 
-class STUNT_DOUBLE_PT_impulses(_SidebarPanel, bpy.types.Panel):
+class STUNT_DOUBLE_PT_impulses(_ArmatureSubPanel, bpy.types.Panel):
     bl_idname = "STUNT_DOUBLE_PT_impulses"
     bl_label = "Impulses"
-    bl_parent_id = "STUNT_DOUBLE_PT_main"
-    bl_options = {'DEFAULT_CLOSED'}
-
-    @classmethod
-    def poll(cls, context):
-        return _armature(context) is not None
 
     def draw(self, context):
         layout = self.layout
@@ -283,7 +277,7 @@ class STUNT_DOUBLE_PT_impulses(_SidebarPanel, bpy.types.Panel):
 
 def _draw_impulses(layout, context) -> None:
     from ..addon import scene_colliders
-    obj = _armature(context)
+    obj = active_armature(context)
     if obj is None:
         return
     props = obj.stunt_double
@@ -333,15 +327,9 @@ class STUNT_DOUBLE_UL_layers(bpy.types.UIList):
             layout.label(text=f"{ex}", icon='ERROR')
 
 
-class STUNT_DOUBLE_PT_layers(_SidebarPanel, bpy.types.Panel):
+class STUNT_DOUBLE_PT_layers(_ArmatureSubPanel, bpy.types.Panel):
     bl_idname = "STUNT_DOUBLE_PT_layers"
     bl_label = "Controller Layers"
-    bl_parent_id = "STUNT_DOUBLE_PT_main"
-    bl_options = {'DEFAULT_CLOSED'}
-
-    @classmethod
-    def poll(cls, context):
-        return _armature(context) is not None
 
     def draw(self, context):
         layout = self.layout
@@ -351,7 +339,7 @@ class STUNT_DOUBLE_PT_layers(_SidebarPanel, bpy.types.Panel):
 
 
 def _draw_layers(layout, context) -> None:
-    obj = _armature(context)
+    obj = active_armature(context)
     if obj is None:
         return
     props = obj.stunt_double
