@@ -7,15 +7,13 @@ never edited.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from ..sim.handoff import GroundAlignment, ground_alignment
 from . import action_io, bake, rig
 from .controller_layers import NextMotion, stand_in
-from .rotations import EULER_ORDERS, euler_compatible, matrix_to_euler, matrix_to_quat, quat_compatible, \
-    quat_to_axis_angle
 
 TRACK_NAME = "Stunt Double Next"
 
@@ -46,11 +44,9 @@ def prepare(scene, obj, base: rig.RigSamples, run, next_motion: NextMotion, blen
     last = int(max(np.ceil(hi), first + 1))
     with stand_in(scene, obj, action) as tmp:
         samples = rig.sample_rig(scene, tmp, first, last)
-        modes = {pb.name: pb.rotation_mode for pb in tmp.pose.bones}
     # The simulated root carries the turn and shift: the result's strip keys the same channels, so its
     # blend-out fades between two poses of one bone instead of stacking the move on a parent.
     b = int(base.sim_bones[0])
-    name = samples.bone_names[b]
     pose = to_arm @ samples.pose_matrices[:, b]
     p = int(samples.bone_parents[b])
     if p < 0:
@@ -58,23 +54,12 @@ def prepare(scene, obj, base: rig.RigSamples, run, next_motion: NextMotion, blen
     else:
         rest_rel = bake.affine_inverse(samples.rest_local[p]) @ samples.rest_local[b]
         basis = bake.affine_inverse(rest_rel) @ bake.affine_inverse(samples.pose_matrices[:, p]) @ pose
-    channels = _bone_channels(name, modes[name], basis, samples.pose_euler[:, b], samples.pose_quat[:, b])
+    rot = basis[:, :3, :3] / np.linalg.norm(basis[:, :3, :3], axis=1, keepdims=True)  # drop any bone scale
+    # The stand-in's rotation modes are the ones the action's own channels use.
+    channels = bake.channels_for(replace(samples, sim_bones=np.array([b])), samples.frames, rot[None],
+                                 basis[:, :3, 3])
     return NextBake(action.name, samples.frames, channels, align, float(base.frame_end) - blend_out,
                     float(action_start), float(hi))
-
-
-def _bone_channels(name: str, mode: str, basis: np.ndarray, euler_ref: np.ndarray, quat_ref: np.ndarray) -> list:
-    path = f'pose.bones["{bake.escape(name)}"]'
-    rot = basis[:, :3, :3] / np.linalg.norm(basis[:, :3, :3], axis=1, keepdims=True)
-    out = [action_io.Channel(f"{path}.location", i, name, basis[:, i, 3]) for i in range(3)]
-    if mode in EULER_ORDERS:
-        values = euler_compatible(matrix_to_euler(rot, mode), euler_ref, mode)
-        return out + [action_io.Channel(f"{path}.rotation_euler", i, name, values[:, i]) for i in range(3)]
-    if mode == "AXIS_ANGLE":
-        values = quat_to_axis_angle(matrix_to_quat(rot))
-        return out + [action_io.Channel(f"{path}.rotation_axis_angle", i, name, values[:, i]) for i in range(4)]
-    values = quat_compatible(matrix_to_quat(rot), quat_ref)
-    return out + [action_io.Channel(f"{path}.rotation_quaternion", i, name, values[:, i]) for i in range(4)]
 
 
 def write(obj, prepared: NextBake, metadata: dict):
