@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..sim import pipeline
-from ..sim.body_parts import GROUPS, bone_groups
+from ..sim.body_parts import GROUPS, bone_groups, recognise
 from ..sim.errors import InvalidSetting
 from ..sim.layers import ControllerLayer, MixedTargets, joint_mask_from_groups
 from ..sim.reference import Reference
@@ -160,7 +160,8 @@ def sample_motion(scene, obj, base: rig.RigSamples, action, offset: float, speed
     if action is not None:
         a_lo, a_hi = (int(np.floor(v)) for v in action.frame_range)
     else:
-        a_lo, a_hi = (int(v) for v in (np.ceil(rig.animation_range(obj)[0]), np.floor(rig.animation_range(obj)[1])))
+        lo, hi = rig.animation_range(obj)
+        a_lo, a_hi = int(np.ceil(lo)), int(np.floor(hi))
     first = int(np.clip(np.floor(src(lo_scene)) - 1, a_lo, a_hi))
     last = int(np.clip(np.ceil(src(hi_scene)) + 1, a_lo, a_hi))
     held = first if last <= first else None  # the whole span lies past one end: that end's pose holds
@@ -205,7 +206,8 @@ def plan(scene, obj, base: rig.RigSamples, settings: SimSettings) -> TargetPlan 
     if not uses_layers(props):
         return None
     check_props(obj)
-    groups = bone_groups(base.skeleton.names, base.skeleton.parents, base.world_heads[0],
+    skeleton = base.skeleton
+    groups = bone_groups(recognise(skeleton.names, skeleton.parents, base.world_heads[0]), skeleton.names,
                          dict(settings.part_overrides))
     layers, names = [], []
     active = [(i, l) for i, l in enumerate(props.layers) if not l.mute]

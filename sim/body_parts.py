@@ -251,10 +251,9 @@ def _arm_labels(n: int) -> list[str]:
     return base[4 - n:]
 
 
-def bone_groups(names: tuple[str, ...], parents: np.ndarray, heads: np.ndarray,
-                overrides: dict[str, str] | None = None) -> list[str]:
-    """Each bone's body-part group (GROUPS), recognised and then the user's assignments on top."""
-    groups = [p.group for p in recognise(names, parents, heads)]
+def bone_groups(parts: list[BonePart], names: tuple[str, ...], overrides: dict[str, str] | None = None) -> list[str]:
+    """Each bone's body-part group (GROUPS): its recognised part's, with the user's assignments on top."""
+    groups = [p.group for p in parts]
     index = {n: i for i, n in enumerate(names)}
     for bone, group in (overrides or {}).items():
         if group not in GROUPS:

@@ -190,7 +190,7 @@ def _add_character(spec: mujoco.MjSpec, inp: CharacterModelInput, prefix: str, b
     height = figure_height(skeleton, world_heads) + anth.HEAD_TOP
     scale = height / anth.REFERENCE_HEIGHT
     parts = recognise(skeleton.names, skeleton.parents, world_heads[0])
-    groups = bone_groups(skeleton.names, skeleton.parents, world_heads[0], inp.part_overrides)
+    groups = bone_groups(parts, skeleton.names, inp.part_overrides)
 
     rest = skeleton.rest_rotations
     geoms_per_bone = [_bone_geoms(i, skeleton, parts, scale, world_rot, world_heads) for i in range(n)]

@@ -33,13 +33,14 @@ def prepare(skeleton: Skeleton, frames: np.ndarray, fps: float, world_rot: np.nd
             targets: MixedTargets | None = None) -> Simulation:
     """Validate, resample and build; the returned simulation has not stepped yet.
 
-    ``targets`` (controller layers, a hand-off) replace the captured samples as
-    what the figure tracks; the samples still have to be valid.
+    ``targets`` (controller layers, a hand-off, built from these samples) replace
+    them as what the figure tracks.
     """
     skeleton.check_lengths()
-    reference = Reference.from_samples(skeleton, frames, fps, world_rot, world_heads, frame_start, frame_end,
-                                       dt=settings.control_dt)
-    if targets is not None:
+    if targets is None:
+        reference = Reference.from_samples(skeleton, frames, fps, world_rot, world_heads, frame_start, frame_end,
+                                           dt=settings.control_dt)
+    else:
         reference = targets.reference
         schedule = _scaled_schedule(schedule, reference.steps, settings, targets)
     check_height(figure_height(skeleton, reference.world_heads) + HEAD_TOP)
@@ -61,11 +62,6 @@ def _scaled_schedule(schedule: StrengthSchedule | None, steps: int, settings: Si
     return schedule.scaled(targets.joint_gain, targets.root_gain)
 
 
-def recover_steps(settings: SimSettings, fps: float) -> int:
-    """Control steps of the recover window (as the simulation counts them)."""
-    return int(round(settings.recover_frames / (fps * settings.control_dt)))
-
-
 def controller_targets(skeleton: Skeleton, layers: list[ControllerLayer], settings: SimSettings,
                        next_motion: Reference | None = None) -> tuple[MixedTargets, GroundAlignment | None]:
     """A layer stack mixed, then (optionally) handed off into the next motion over the recover window."""
@@ -75,7 +71,8 @@ def controller_targets(skeleton: Skeleton, layers: list[ControllerLayer], settin
     if settings.recover_frames < MIN_HANDOFF_FRAMES:
         raise InvalidSetting(f"the hand-off into the next motion happens over the recover window: set Recover to "
                              f"at least {MIN_HANDOFF_FRAMES:g} frames (it is {settings.recover_frames:g})")
-    ref, align = hand_off(skeleton, targets.reference, next_motion, recover_steps(settings, targets.reference.fps))
+    ref, align = hand_off(skeleton, targets.reference, next_motion,
+                           settings.recover_steps(targets.reference.fps))
     return MixedTargets(ref, targets.joint_gain, targets.root_gain), align
 
 
@@ -123,9 +120,10 @@ def prepare_scene(characters: list[CharacterInput], frame_start: float, frame_en
     refs, inputs, chars = [], [], []
     for ch in characters:
         ch.skeleton.check_lengths()
-        ref = Reference.from_samples(ch.skeleton, ch.frames, ch.fps, ch.world_rot, ch.world_heads,
-                                     frame_start, frame_end, dt=first.control_dt)
-        if ch.targets is not None:
+        if ch.targets is None:
+            ref = Reference.from_samples(ch.skeleton, ch.frames, ch.fps, ch.world_rot, ch.world_heads,
+                                         frame_start, frame_end, dt=first.control_dt)
+        else:
             ref = ch.targets.reference
             ch = replace(ch, schedule=_scaled_schedule(ch.schedule, ref.steps, ch.settings, ch.targets))
         check_height(figure_height(ch.skeleton, ref.world_heads) + HEAD_TOP)

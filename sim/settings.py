@@ -72,3 +72,7 @@ class SimSettings:
     @property
     def control_dt(self) -> float:
         return 1.0 / self.control_rate
+
+    def recover_steps(self, fps: float) -> int:
+        """Control steps of the recover window at a scene rate of ``fps``."""
+        return int(round(self.recover_frames * (1.0 / (fps * self.control_dt))))

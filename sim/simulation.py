@@ -179,8 +179,7 @@ class Simulation:
         self._joints_zero = True  # ... at least for every joint (the root may still carry an offset)
         self.servo = mrac.AdaptiveServo(np.concatenate([self.gains.inertia, self.gains.root_inertia]),
                                         np.concatenate([self.gains.torque_limit, self.gains.root_limits]), 3)
-        steps_per_frame = 1.0 / (reference.fps * reference.dt)
-        self.recover_start = max(0, K - int(round(settings.recover_frames * steps_per_frame)))
+        self.recover_start = max(0, K - settings.recover_steps(reference.fps))
         self._recover_from = None
         # _carries[body, j]: ball joint j lies between that body and the root (so moves it).
         self._carries = np.zeros((self.model.nbody, nj), dtype=bool)

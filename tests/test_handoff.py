@@ -157,16 +157,12 @@ def test_bad_hand_off_is_refused_and_changes_nothing(walk_into_run, case):
 def test_layers_and_hand_off_in_a_stunt_scene(walk_into_run, shared_data, addon):
     """With a collider in the scene the scene simulation runs: layers and the hand-off work there too."""
     import demo_scenes
+    from test_layers import walk_legs_punch_arms
     walk, run = walk_into_run
     punch = import_bvh(shared_data / "bvh" / BANDAI / "dataset-1_punch_normal_001.bvh")
     select(walk)
     props = walk.stunt_double
-    bpy.ops.stunt_double.layer_add()
-    bpy.ops.stunt_double.layer_add()
-    props.layers[0].parts = {'LEG_L', 'LEG_R', 'SPINE', 'HEAD'}
-    props.layers[1].action = punch.animation_data.action
-    props.layers[1].parts = {'ARM_L', 'ARM_R'}
-    props.layers[1].drives_root = False
+    walk_legs_punch_arms(walk, punch)
     demo_scenes.add_box("FarWall", (0.2, 2.0, 1.0), (30.0, 0.0, 0.5))
     select(walk)
     scene_job = addon.addon.scene_job

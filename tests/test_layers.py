@@ -42,12 +42,22 @@ def select(obj) -> None:
     bpy.context.view_layer.objects.active = obj
 
 
+def walk_legs_punch_arms(walk, punch, arm_parts=frozenset({'ARM_L', 'ARM_R'})):
+    """Two layers on the active ``walk``: legs, spine and head from its own animation, arms from the punch."""
+    assert bpy.ops.stunt_double.layer_add() == {"FINISHED"}
+    assert bpy.ops.stunt_double.layer_add() == {"FINISHED"}
+    legs, arms = walk.stunt_double.layers
+    legs.parts = {'LEG_L', 'LEG_R', 'SPINE', 'HEAD'}
+    arms.action, arms.parts, arms.drives_root = punch.animation_data.action, set(arm_parts), False
+    return legs, arms
+
+
 def part_masks(addon, obj) -> tuple[np.ndarray, np.ndarray]:
     body_parts = importlib.import_module(addon.__name__ + ".sim.body_parts")
     names = tuple(pb.name for pb in obj.pose.bones)
     parents = np.array([names.index(pb.parent.name) if pb.parent else -1 for pb in obj.pose.bones])
     heads = np.array([obj.matrix_world @ b.head_local for b in obj.data.bones])
-    groups = body_parts.bone_groups(names, parents, heads)
+    groups = body_parts.bone_groups(body_parts.recognise(names, parents, heads), names)
     legs = np.array([g.startswith("leg") for g in groups]) & (parents >= 0)
     arms = np.array([g.startswith("arm") for g in groups])
     return legs, arms
@@ -60,13 +70,7 @@ def test_legs_from_a_walk_and_arms_from_a_punch(empty_file, shared_data, addon):
     punch = import_bvh(folder / "dataset-1_punch_normal_001.bvh")
     select(walk)
     props = walk.stunt_double
-    assert bpy.ops.stunt_double.layer_add() == {"FINISHED"}
-    assert bpy.ops.stunt_double.layer_add() == {"FINISHED"}
-    legs_layer, arms_layer = props.layers
-    legs_layer.parts = {'LEG_L', 'LEG_R', 'SPINE', 'HEAD'}
-    arms_layer.action = punch.animation_data.action
-    arms_layer.parts = {'ARM_L', 'ARM_R'}
-    arms_layer.drives_root = False
+    legs_layer, arms_layer = walk_legs_punch_arms(walk, punch)
     start, end = 2, 150
     assert bpy.ops.stunt_double.simulate_range(frame_start=start, frame_end=end) == {"FINISHED"}
     frames = np.arange(start + int(props.blend_in) + 1, end - int(props.blend_out))
@@ -112,12 +116,7 @@ def test_an_animated_weight_crossfades_between_layers(empty_file, shared_data, a
     punch = import_bvh(folder / "dataset-1_punch_normal_001.bvh")
     select(walk)
     props = walk.stunt_double
-    bpy.ops.stunt_double.layer_add()
-    bpy.ops.stunt_double.layer_add()
-    props.layers[0].parts = {'LEG_L', 'LEG_R', 'SPINE', 'HEAD'}
-    props.layers[1].action = punch.animation_data.action
-    props.layers[1].parts = {'ARM_L', 'ARM_R'}
-    props.layers[1].drives_root = False
+    walk_legs_punch_arms(walk, punch)
     props.layers[1].weight = 0.0
     props.layers[1].keyframe_insert("weight", frame=60)
     props.layers[1].weight = 1.0
@@ -198,12 +197,7 @@ def test_a_layer_past_its_action_holds_the_end_pose(empty_file, shared_data, add
     walk = import_bvh(folder / "dataset-1_walk_normal_001.bvh")
     punch = import_bvh(folder / "dataset-1_punch_normal_001.bvh")
     select(walk)
-    props = walk.stunt_double
-    bpy.ops.stunt_double.layer_add()
-    bpy.ops.stunt_double.layer_add()
-    props.layers[0].parts = {'LEG_L', 'LEG_R', 'SPINE', 'HEAD'}
-    layer = props.layers[1]
-    layer.action, layer.parts, layer.drives_root = punch.animation_data.action, {'ARM_L', 'ARM_R'}, False
+    _, layer = walk_legs_punch_arms(walk, punch)
     layer.frame_offset = 5000.0
     assert bpy.ops.stunt_double.simulate_range(frame_start=2, frame_end=90) == {"FINISHED"}
     _, arms = part_masks(addon, walk)
@@ -258,12 +252,7 @@ def test_a_bone_collection_masks_a_layer(empty_file, shared_data, addon):
     for i in range(len(names)):
         if arms[i]:
             collection.assign(walk.data.bones[names[i]])
-    props = walk.stunt_double
-    bpy.ops.stunt_double.layer_add()
-    bpy.ops.stunt_double.layer_add()
-    props.layers[0].parts = {'LEG_L', 'LEG_R', 'SPINE', 'HEAD'}
-    layer = props.layers[1]
-    layer.action, layer.parts, layer.drives_root = punch.animation_data.action, set(), False
+    _, layer = walk_legs_punch_arms(walk, punch, arm_parts=())
     layer.bone_collection = "Punching arms"
     assert bpy.ops.stunt_double.simulate_range(frame_start=2, frame_end=90) == {"FINISHED"}
     frames = np.arange(10, 80, 5)

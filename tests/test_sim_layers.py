@@ -23,7 +23,8 @@ def _layer(name, ref, weight=1.0, mask=None, root=True, gain=1.0):
 
 
 def _groups(cap):
-    return body_parts.bone_groups(cap.skeleton.names, cap.skeleton.parents, cap.world_heads[0])
+    names = cap.skeleton.names
+    return body_parts.bone_groups(body_parts.recognise(names, cap.skeleton.parents, cap.world_heads[0]), names)
 
 
 def test_two_layers_at_half_weight_give_the_slerp_midpoint():
