@@ -45,8 +45,11 @@ def _frame_index(rig: RigSamples, frames: np.ndarray):
     """Rows of ``rig``'s per-frame arrays for ``frames``: a slice when they are all of them."""
     if len(frames) == len(rig.frames) and np.array_equal(frames, rig.frames):
         return slice(None)
-    idx = np.searchsorted(rig.frames, frames)
-    if np.any(rig.frames[np.minimum(idx, len(rig.frames) - 1)] != frames):
+    # Frames past the range (a released figure settling) read the armature as it is at the range's end.
+    last = rig.frames[-1]
+    within = np.minimum(frames, last)
+    idx = np.searchsorted(rig.frames, within)
+    if np.any(rig.frames[np.minimum(idx, len(rig.frames) - 1)] != within):
         raise ValueError("bake frames must be sampled frames")
     return idx
 
@@ -197,7 +200,7 @@ def remove_result(obj) -> bool:
 
 
 def write_bake(obj, rig: RigSamples, frames: np.ndarray, channels: list[action_io.Channel],
-               blend_in: float, blend_out: float, metadata: dict):
+               blend_in: float, blend_out: float, metadata: dict, held: bool = False):
     """Replace any previous result with a new action on the "Stunt Double" track."""
     remove_result(obj)
     action = action_io.new_baked_action(obj, f"{obj.name}_StuntDouble", frames, channels)
@@ -210,10 +213,16 @@ def write_bake(obj, rig: RigSamples, frames: np.ndarray, channels: list[action_i
     track = ad.nla_tracks.new(prev=capture) if capture is not None else ad.nla_tracks.new()
     track.name = TRACK_NAME
     strip = action_io.add_strip(track, action, obj, int(frames[0]), "Stunt Double")
-    strip.extrapolation = "NOTHING"
     strip.blend_type = "REPLACE"
     strip.use_auto_blend = False
-    strip.blend_in, strip.blend_out = strip_blends(frames, blend_in, blend_out)
+    if held:
+        # The figure was not re-acquired (lying, blocked, off a ledge): it stays where physics left it,
+        # with no blend back through the world and no snap onto the capture after the range.
+        strip.extrapolation = "HOLD_FORWARD"
+        strip.blend_in, strip.blend_out = strip_blends(frames, blend_in, 0.0)
+    else:
+        strip.extrapolation = "NOTHING"
+        strip.blend_in, strip.blend_out = strip_blends(frames, blend_in, blend_out)
     return action, track, strip
 
 

@@ -9,7 +9,7 @@ import numpy as np
 from ..sim import SimSettings, pipeline
 from ..sim.errors import InvalidSetting, StuntDoubleError
 from ..sim.schedule import Impulse, StrengthSchedule, control_frames
-from . import animated, bake, controller_layers, next_motion, rig
+from . import action_io, animated, bake, controller_layers, next_motion, rig
 
 VERSION = "0.1.0"
 
@@ -145,12 +145,30 @@ class SimulationJob:
         return summary
 
 
+ROOT_FORCE_PROPERTY = "stunt_double_root_force"  # keyed on the bake: 1 while the root actuator holds, 0 released
+
+
+def bake_frames(samples: rig.RigSamples, result) -> np.ndarray:
+    """The range's frames, plus whole frames of any settling the physics did past its end."""
+    extra = int(np.floor(result.settled_steps * result.dt * result.fps + 1e-9))
+    return np.arange(samples.frame_start, samples.frame_end + 1 + extra).astype(float)
+
+
 def character_channels(samples: rig.RigSamples, run) -> tuple[np.ndarray, list]:
-    """(frames, F-curve channels) of a simulated run, for ``bake_character``."""
-    frames = np.arange(samples.frame_start, samples.frame_end + 1).astype(float)
+    """(frames, F-curve channels) of a simulated run, for ``bake_character``.
+
+    Besides the bones, the root actuator's engagement is keyed as the object's custom property
+    ROOT_FORCE_PROPERTY, so the Graph Editor shows when the invisible hand held the figure.
+    """
+    frames = bake_frames(samples, run.result)
     heads, rots = run.result.sample(frames)
     rot, root_loc = bake.simulated_basis(samples, frames, heads, rots)
-    return frames, bake.channels_for(samples, frames, rot, root_loc)
+    channels = bake.channels_for(samples, frames, rot, root_loc)
+    res = run.result
+    if res.root_hold is not None:
+        steps = np.clip(np.round((frames - res.frame_start) / res.fps / res.dt).astype(int), 0, len(res.root_hold) - 1)
+        channels.append(action_io.Channel(f'["{ROOT_FORCE_PROPERTY}"]', 0, "Stunt Double", res.root_hold[steps]))
+    return frames, channels
 
 
 def next_bake(scene, obj, rig_samples, run, plan, s: SimSettings):
@@ -179,8 +197,11 @@ def bake_character(obj, rig_samples, sim, run, s: SimSettings, started: float, e
             "small_glitches": _by_bone(sim.ref.small_glitches, rig_samples.skeleton.names),
             "root_bone": rig_samples.skeleton.names[0], "floor_height": float(sim.h.floor_height),
             "root_height_start": run.report.root_height_start, "root_height_end": run.report.root_height_end,
-            "settings": _settings_record(s), **(extra_meta or {})}
-    action, _, _ = bake.write_bake(obj, rig_samples, frames, channels, s.blend_in, s.blend_out, meta)
+            "settings": _settings_record(s), **hand_of_god(run.result), **(extra_meta or {})}
+    if ROOT_FORCE_PROPERTY not in obj.keys():
+        obj[ROOT_FORCE_PROPERTY] = 1.0
+    action, _, _ = bake.write_bake(obj, rig_samples, frames, channels, s.blend_in, s.blend_out, meta,
+                                   held=run.result.held)
     if handoff is not None:
         next_motion.write(obj, handoff, {"version": VERSION, "frame_start": rig_samples.frame_start,
                                          "frame_end": rig_samples.frame_end})
@@ -188,7 +209,8 @@ def bake_character(obj, rig_samples, sim, run, s: SimSettings, started: float, e
         object_name=obj.name, frame_start=rig_samples.frame_start, frame_end=rig_samples.frame_end,
         mean_error_mm=run.report.mean_error * 1000, max_error_mm=run.report.max_error * 1000,
         foot_penetration_mm=run.report.foot_penetration * 1000,
-        seconds=time.perf_counter() - started, action_name=action.name, report=run.report.summary())
+        seconds=time.perf_counter() - started, action_name=action.name,
+        report=run.report.summary() + release_text(run.result))
     props = obj.stunt_double
     props.last_mean_error = summary.mean_error_mm
     props.last_max_error = summary.max_error_mm
@@ -196,6 +218,34 @@ def bake_character(obj, rig_samples, sim, run, s: SimSettings, started: float, e
     props.last_range = (summary.frame_start, summary.frame_end)
     props.has_result = True
     return action, summary
+
+
+def hand_of_god(result) -> dict:
+    """The root actuator's total impulse (N*s, its force's magnitude over time), held and released."""
+    if result.root_wrench is None:
+        return {}
+    force = np.linalg.norm(result.root_wrench[:, :3], axis=1) * result.dt
+    held = result.root_hold >= 0.5
+    return {"root_impulse_engaged_ns": float(force[held].sum()), "root_impulse_released_ns": float(force[~held].sum()),
+            "releases": [f"{frame:.1f} {what}: {why}" for frame, what, why in result.releases],
+            "settled_frames": float(result.settled_steps * result.dt * result.fps), "held": int(result.held)}
+
+
+def release_text(result) -> str:
+    """The release story of a run, for the last-run summary."""
+    god = hand_of_god(result)
+    if not god:
+        return ""
+    text = (f"; root force impulse {god['root_impulse_engaged_ns']:.0f} N*s engaged, "
+            f"{god['root_impulse_released_ns']:.0f} N*s released")
+    n = sum(1 for _, what, _ in result.releases if what == "release")
+    if n:
+        first = next(r for r in result.releases if r[1] == "release")
+        text += f"; root released {n} time(s), first at frame {first[0]:.1f} ({first[2]})"
+    if result.held:
+        text += (f"; the figure was not re-acquired and keeps its physics"
+                 + (f", settling {god['settled_frames']:.0f} frames past the range" if result.settled_steps else ""))
+    return text
 
 
 def check_impulse_bones(obj, samples: rig.RigSamples, impulses) -> None:

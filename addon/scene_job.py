@@ -259,7 +259,9 @@ class SceneJob:
         """Keyframe channels of every Dynamic collider, one key per frame of the range."""
         poses = self.sim.mover_poses()
         ref = self.sim.ref
-        frames = np.arange(self.frame_start, self.frame_end + 1).astype(float)
+        settled = self.sim.characters[0].settled_steps
+        extra = int(np.floor(settled * ref.dt * ref.fps + 1e-9))
+        frames = np.arange(self.frame_start, self.frame_end + 1 + extra).astype(float)
         steps = ref.frame_start + np.arange(len(next(iter(poses.values()), ()))) * ref.dt * ref.fps
         out = []
         for f in self.fits:
@@ -295,7 +297,8 @@ class SceneJob:
             if o is None:
                 raise StuntDoubleError(f"'{name}' was removed during the simulation; nothing was baked")
             objects.append(o)
-        runs = [pipeline.finish(c) for c in self.sim.characters]
+        self.sim.settle()
+        runs = [pipeline.finish(c, settle=False) for c in self.sim.characters]
         self.timings["measure"] = time.perf_counter() - t
         t = time.perf_counter()
         channels = [runner.character_channels(r, run) for r, run in zip(self.rigs, runs)]

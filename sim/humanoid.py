@@ -19,9 +19,11 @@ from . import quat
 from .body_parts import BonePart, bone_groups, recognise
 from .errors import InvalidSetting, InvalidSkeleton
 from .skeleton import Skeleton
+from .stance import geom_bottoms, soles_along, stance_from_soles
 
 ROOT_TARGET = "stunt_double_root_target"
 FLOOR = "floor"
+FLOOR_BODY = "floor_body"
 CONTACT_SOLREF = [0.01, 1.0]  # stiffer than MuJoCo's 0.02 s so landings sink millimetres, not centimetres
 
 
@@ -50,6 +52,7 @@ class Humanoid:
     substeps: int
     control_dt: float
     stats: dict = field(default_factory=dict)
+    floor_mocap: int = -1         # the floor's mocap body when it follows the capture's stance height
 
     @property
     def total_mass(self) -> float:
@@ -148,7 +151,11 @@ def build_scene(characters: list[CharacterModelInput], colliders=(), *, control_
     floor = None
     if ground != "NONE":
         ct, ca = world_bits(count, dynamic=False)
-        floor = spec.worldbody.add_geom(name=FLOOR, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05],
+        # Alone on its capture's floor, a figure's floor follows the height its captured feet stand at
+        # (a capture's floor drifts by centimetres); with props or other figures it stays put.
+        moving = ground == "CAPTURE" and count == 1 and not colliders
+        floor_parent = spec.worldbody.add_body(name=FLOOR_BODY, mocap=True) if moving else spec.worldbody
+        floor = floor_parent.add_geom(name=FLOOR, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05],
                                         contype=ct, conaffinity=ca,
                                         friction=[characters[0].friction, 0.005, 0.0001],
                                         rgba=[0.5, 0.55, 0.6, 1], solref=CONTACT_SOLREF,
@@ -159,7 +166,7 @@ def build_scene(characters: list[CharacterModelInput], colliders=(), *, control_
     model = spec.compile()
     floor_z = 0.0
     if ground == "CAPTURE":
-        floor_z = _floor_height(model, pending[0])
+        floor_z = _floor_height(model, pending[0], control_dt)
         head = characters[0].skeleton.heads[0]
         floor.pos = [float(head[0]), float(head[1]), floor_z]
         model = spec.compile()
@@ -313,6 +320,7 @@ def _resolve(model: mujoco.MjModel, spec: mujoco.MjSpec, p: _Pending, floor_z: f
     root_joint = oid(mujoco.mjtObj.mjOBJ_JOINT, p.prefix + "root")
     r_q, r_d = model.jnt_qposadr[root_joint], model.jnt_dofadr[root_joint]
     floor = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, FLOOR)
+    floor_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, FLOOR_BODY)
     return Humanoid(
         spec=spec, model=model, skeleton=p.inp.skeleton, parts=p.parts, groups=p.groups, body_ids=body_ids,
         joint_zero=p.center, joint_ids=joint_ids,
@@ -324,6 +332,7 @@ def _resolve(model: mujoco.MjModel, spec: mujoco.MjSpec, p: _Pending, floor_z: f
         masses=np.array([model.body_mass[b] for b in body_ids]), torque_limits=p.torque_limits,
         foot_geoms=np.array([oid(mujoco.mjtObj.mjOBJ_GEOM, g) for g in p.foot_geoms], dtype=int),
         floor_geom=floor, floor_height=floor_z, figure_height=p.height, substeps=substeps, control_dt=control_dt,
+        floor_mocap=int(model.body_mocapid[floor_body]) if floor_body >= 0 else -1,
     )
 
 
@@ -497,20 +506,26 @@ def _distribute_mass(parts: list[BonePart], geoms: list[list[_Shape]], body_mass
     return mass / mass.sum() * body_mass
 
 
-def _floor_height(model: mujoco.MjModel, p: _Pending) -> float:
-    """Lowest point of a figure's foot geometry over its captured motion."""
+def _floor_height(model: mujoco.MjModel, p: _Pending, control_dt: float) -> float:
+    """Where a figure's captured feet stand: the median stance sole over its motion.
+
+    A floor at the lowest point the feet ever reach leaves the stance feet hovering above it (the
+    capture's floor is never perfectly flat), and then the root force carries the whole body.
+    """
     names = p.inp.skeleton.names
     root = model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, p.prefix + "root")]
     qadr = np.array([model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, _body_name(p.prefix + nm))]
                      for nm in names[1:]], dtype=int)
+    bodies = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, _body_name(p.prefix + nm)) for nm in names])
     geoms = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in p.foot_geoms]
     if not geoms:
-        bodies = {mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, _body_name(p.prefix + nm)) for nm in names}
-        geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] in bodies]
-    step = max(1, len(p.inp.root_qpos) // 400)
-    rows = trajectory_qpos(model, root + np.arange(7), qadr[:, None] + np.arange(4),
-                           p.inp.root_qpos[::step], p.joint_quats[::step])
-    return float(geom_bottoms_along(model, rows, geoms).min())
+        geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] in set(bodies.tolist())]
+        rows = trajectory_qpos(model, root + np.arange(7), qadr[:, None] + np.arange(4),
+                               p.inp.root_qpos, p.joint_quats)
+        return float(geom_bottoms_along(model, rows, geoms).min())
+    rows = trajectory_qpos(model, root + np.arange(7), qadr[:, None] + np.arange(4), p.inp.root_qpos, p.joint_quats)
+    sole, xy, com = soles_along(model, rows, geoms, bodies)
+    return stance_from_soles(sole, xy, com, control_dt).floor_height
 
 
 def trajectory_qpos(model: mujoco.MjModel, root_qpos: np.ndarray, joint_qpos: np.ndarray,
@@ -532,30 +547,6 @@ def geom_bottoms_along(model: mujoco.MjModel, qpos_rows: np.ndarray, geoms) -> n
         mujoco.mj_kinematics(model, data)
         out[k] = geom_bottoms(model, data, geoms)
     return out
-
-
-def _geom_bottom(model: mujoco.MjModel, data: mujoco.MjData, g: int) -> float:
-    z = data.geom_xpos[g, 2]
-    rz = data.geom_xmat[g].reshape(3, 3)[2]
-    size = model.geom_size[g]
-    kind = model.geom_type[g]
-    if kind == mujoco.mjtGeom.mjGEOM_BOX:
-        return float(z - np.abs(rz) @ size)
-    if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
-        return float(z - abs(rz[2]) * size[1] - size[0])
-    return float(z - size[0])
-
-
-_BOX = int(mujoco.mjtGeom.mjGEOM_BOX)  # numpy compares a plain int far faster than the binding's enum
-
-
-def geom_bottoms(model: mujoco.MjModel, data: mujoco.MjData, geoms: np.ndarray) -> np.ndarray:
-    """Lowest world z of each geom; boxes (the feet) in one vectorised pass."""
-    geoms = np.asarray(geoms, dtype=int)
-    if len(geoms) and (model.geom_type[geoms] == _BOX).all():
-        rz = data.geom_xmat[geoms][:, 6:9]  # row 2 of each rotation
-        return data.geom_xpos[geoms, 2] - np.einsum("ij,ij->i", np.abs(rz), model.geom_size[geoms])
-    return np.array([_geom_bottom(model, data, int(g)) for g in geoms])
 
 
 def _part_colour(group: str) -> list[float]:

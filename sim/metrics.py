@@ -36,10 +36,22 @@ class TrackingReport:
 
 
 def tracking_report(humanoid: Humanoid, reference: Reference, result: SimResult,
-                    skip_start_frames: float = 0.0, skip_end_frames: float = 0.0) -> TrackingReport:
-    """Bone-head distance, simulation against capture, between the blend windows."""
-    K = len(result.body_pos) - 1
-    per_step_bone = np.linalg.norm(result.body_pos - reference.heads[: K + 1], axis=2)
+                    skip_start_frames: float = 0.0, skip_end_frames: float = 0.0,
+                    floor_heights: np.ndarray | None = None) -> TrackingReport:
+    """Bone-head distance, simulation against capture, between the blend windows.
+
+    Args:
+        humanoid: the simulated figure.
+        reference: what it tracked.
+        result: the run (rows past the range, where a released figure settled, are not measured).
+        skip_start_frames: the blend-in, not measured.
+        skip_end_frames: the blend-out, not measured.
+        floor_heights: (K+1,) the floor's height per step where it follows the capture's stance.
+    Returns:
+        The report.
+    """
+    K = min(len(result.body_pos), reference.steps + 1) - 1
+    per_step_bone = np.linalg.norm(result.body_pos[: K + 1] - reference.heads[: K + 1], axis=2)
     steps_per_frame = 1.0 / (reference.fps * reference.dt)
     lo = min(int(np.ceil(skip_start_frames * steps_per_frame)), K)
     hi = max(K - int(np.ceil(skip_end_frames * steps_per_frame)), lo)
@@ -56,7 +68,8 @@ def tracking_report(humanoid: Humanoid, reference: Reference, result: SimResult,
     clean = masked
     sink = np.zeros(K + 1)
     if len(humanoid.foot_geoms):
-        sink = humanoid.floor_height - geom_bottoms_along(humanoid.model, result.qpos[: K + 1],
+        floor = humanoid.floor_height if floor_heights is None else np.asarray(floor_heights)[: K + 1]
+        sink = floor - geom_bottoms_along(humanoid.model, result.qpos[: K + 1],
                                                           humanoid.foot_geoms).min(axis=1)
     sink = np.maximum(sink, 0.0)
     all_frames = reference.frame_of_step(np.arange(K + 1))
@@ -69,6 +82,6 @@ def tracking_report(humanoid: Humanoid, reference: Reference, result: SimResult,
         mean_error=float(window.mean()), max_error=float(window.max()), per_step=per_step_bone.mean(axis=1),
         window=(lo, hi), foot_penetration=deepest, foot_penetration_clean=deepest_clean,
         root_height_start=float(result.body_pos[0, 0, 2] - humanoid.floor_height),
-        root_height_end=float(result.body_pos[-1, 0, 2] - humanoid.floor_height),
+        root_height_end=float(result.body_pos[K, 0, 2] - humanoid.floor_height),
         glitch_frames=np.asarray(reference.glitch_frames), max_error_clean=float(clean.max()),
     )

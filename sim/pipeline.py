@@ -79,9 +79,14 @@ def controller_targets(skeleton: Skeleton, layers: list[ControllerLayer], settin
 MIN_HANDOFF_FRAMES = 2.0
 
 
-def finish(sim: Simulation) -> Run:
+def finish(sim: Simulation, settle: bool = True) -> Run:
+    """Measure a finished run; a figure not re-acquired first settles past the range (``settle``; a scene
+    settles all of its figures and props at once, see ``SceneSimulation.settle``)."""
+    if settle:
+        sim.settle()
     result = sim.result()
-    report = tracking_report(sim.h, sim.ref, result, sim.settings.blend_in, sim.settings.blend_out)
+    report = tracking_report(sim.h, sim.ref, result, sim.settings.blend_in, sim.settings.blend_out,
+                             floor_heights=sim.floor_heights)
     return Run(sim.h, sim.ref, result, report)
 
 
@@ -138,5 +143,6 @@ def prepare_scene(characters: list[CharacterInput], frame_start: float, frame_en
     data = mujoco.MjData(humanoids[0].model)
     sims = [Simulation(h, ref.with_joint_zero(h.joint_zero), ch.settings, ch.schedule, tuple(ch.impulses), data=data)
             for h, ref, ch in zip(humanoids, refs, chars)]
-    movers = Movers(world, humanoids[0].model, frame_start, characters[0].fps, first.control_dt, refs[0].steps)
+    movers = Movers(world, humanoids[0].model, frame_start, characters[0].fps, first.control_dt, refs[0].steps,
+                    extra=sims[0].settle_limit)
     return SceneSimulation(sims, world, movers)

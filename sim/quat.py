@@ -154,3 +154,24 @@ def continuous(q: np.ndarray) -> np.ndarray:
     step = np.where(np.sum(q[1:] * q[:-1], axis=-1) < 0, -1.0, 1.0)
     sign = np.concatenate([np.ones((1,) + step.shape[1:]), np.cumprod(step, axis=0)])
     return q * sign[..., None]
+
+
+def from_two_vectors(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The shortest rotation taking direction ``a`` onto direction ``b`` (3-vectors), as (w, x, y, z).
+
+    Args:
+        a: the direction to turn.
+        b: where it should point.
+    Returns:
+        A unit quaternion; for opposite directions, a half turn about an axis normal to ``a``.
+    """
+    a = np.asarray(a, dtype=float) / np.linalg.norm(a)
+    b = np.asarray(b, dtype=float) / np.linalg.norm(b)
+    w = 1.0 + float(a @ b)
+    if w < 1e-9:
+        axis = np.cross(a, [1.0, 0.0, 0.0])
+        if np.linalg.norm(axis) < 1e-6:
+            axis = np.cross(a, [0.0, 1.0, 0.0])
+        return np.concatenate([[0.0], axis / np.linalg.norm(axis)])
+    q = np.concatenate([[w], np.cross(a, b)])
+    return q / np.linalg.norm(q)

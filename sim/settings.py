@@ -31,6 +31,11 @@ class SimSettings:
     impact_scale: float = 1.0         # multiplies the impulses this figure receives
     limb_collisions: str = "NONE"     # opt-in self-collision: "LEGS" (shins and feet) or "LIMBS" (+ forearms, hands)
     use_root_actuator: bool = True
+    root_release: str = "AUTO"        # AUTO: the root lets go when the world wins; KEYED / NEVER: only Root Strength
+    release_force: float = 0.5        # body weights: a blow harder than this releases the root
+    release_distance: float = 0.3     # m: pushed this far off the root's target releases it
+    release_tilt: float = 35.0        # deg: tipped this far off the root's target releases it
+    settle_time: float = 3.0          # s: a released figure (and moving props) simulate on past the range to rest
     joint_strength: float = 1.0       # 0 = limp ragdoll; also scales the root actuator
     feedforward: bool = True          # inverse dynamics of the capture on the joints
     friction: float = 1.0
@@ -45,15 +50,20 @@ class SimSettings:
         "friction": (0.0, 5.0), "control_rate": (10.0, 1000.0), "substeps": (1, 50),
         "blend_in": (0.0, 10000.0), "blend_out": (0.0, 10000.0), "settling_time": (0.02, 5.0),
         "root_settling_time": (0.02, 5.0), "root_strength": (0.0, 10.0), "recover_frames": (0.0, 10000.0), "impact_scale": (0.0, 100.0),
+        "release_force": (0.0, 100.0), "release_distance": (0.01, 100.0), "release_tilt": (1.0, 180.0),
+        "settle_time": (0.0, 60.0),
     }
     GAIN_MODES = ("ADAPTIVE", "MANUAL")
     END_TARGETS = ("CAPTURE", "NEXT_MOTION")
+    ROOT_RELEASES = ("AUTO", "KEYED", "NEVER")
 
     def __post_init__(self) -> None:
         if self.limb_collisions not in ("NONE", "LEGS", "LIMBS"):
             raise InvalidSetting.choice("limb_collisions", self.limb_collisions, ("NONE", "LEGS", "LIMBS"))
         if self.end_target not in self.END_TARGETS:
             raise InvalidSetting.choice("end_target", self.end_target, self.END_TARGETS)
+        if self.root_release not in self.ROOT_RELEASES:
+            raise InvalidSetting.choice("root_release", self.root_release, self.ROOT_RELEASES)
         if self.gain_mode not in self.GAIN_MODES:
             raise InvalidSetting.choice("gain_mode", self.gain_mode, self.GAIN_MODES)
         for name in ("part_strength", "part_settling_time"):

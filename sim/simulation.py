@@ -40,25 +40,40 @@ from .body_parts import GROUPS
 from .errors import InvalidSetting, SimulationCancelled, SimulationDiverged
 from .humanoid import Humanoid, geom_bottoms, geom_bottoms_along, trajectory_qpos
 from .reference import Reference
+from .release import REACQUIRE_FACTOR, REACQUIRE_HEIGHT, REACQUIRE_TILT, ReleaseThresholds, RootRelease
 from .schedule import Impulse, StrengthSchedule
 from .settings import SimSettings
+from .stance import CaptureStance, soles_along, stance_from_soles
 
 ADAPT_EVERY = 4  # control steps per adaptation update: the estimates move far slower than 100 Hz
 # A servo cannot settle in fewer than this many control periods: a 100 Hz loop holds t_s >= 0.06 s.
 MIN_SETTLING_PERIODS = 6
 OMEGA_DT_MAX = mrac.SETTLE_2PCT / MIN_SETTLING_PERIODS  # the same bound as w * control dt
 IMPULSE_STEPS = 3     # control steps an impulse event is spread over
-YIELD_FORCE_G = 0.2   # contact force (body weights) with an obstacle that makes the root let go
-YIELD_RECOVERY = 0.4  # s: time constant of the root taking hold again
-YIELD_FLOOR = 0.05    # root strength right after such a hit
 SUPPORT_TOLERANCE = 0.03  # m: a capture foot this close to its floor is standing on it
 ANCHOR_SETTLE = 0.3      # s: after a knock the root height follows the ground the figure stands on
 SUPPORT_NORMAL_Z = 0.7   # a contact whose normal points this much up under the figure carries it
 SUPPORT_EVERY = 4        # control steps between support checks
-HIT_EVERY = 1            # control steps between contact-force checks
 SUPPORT_GAP = 0.15        # m: no ground within this below the double's standing feet means it falls
 YIELD_LIMB_FORCE_G = 0.05  # contact force on a limb (body weights) that makes its joints give
-YIELD_LIMB = 0.2      # their strength right after it
+YIELD_LIMB = 0.2      # their strength right after the hardest blow
+YIELD_FULL_G = 2.0    # contact force (body weights) that takes a limb down to YIELD_LIMB; lighter ones less
+NEIGHBOUR_GIVE = 0.35  # joints off the struck chain give this share of its give
+RESPONSE_TIME = 0.35  # s: a yielded joint's strength returns with this time constant
+DISTAL_RELEASE = 4.0  # a blow on a hand, forearm, foot or shin releases the root only at this times the force
+SUPPORT_FRICTION = 0.8  # the feet's share of the root's horizontal force stays inside this much of friction
+SETTLE_SPEED = 0.08   # m/s (and rad/s / 10 for joints): the figure and the props are at rest below this
+SETTLE_HOLD = 0.3     # s: ... for this long
+BRACE_TILT = math.radians(25.0)  # a released figure tipped this far braces for the fall
+BRACE_DROP = 0.12     # m: ... or with its root this far below the capture's
+BRACE_RATE = 6.0      # 1/s: how fast the arms go out
+RETURN_SPEED = 0.25   # m/s: a re-acquired figure's way back onto the capture's path, at most this fast
+RETURN_TIME = 1.0     # s: ... and with this time constant
+FALLEN_TONE = 0.15    # joint strength of a figure lying where it was knocked down
+DOWN_HEIGHT = 0.5     # ... down: its root below this share of its standing height above the ground
+PRESSING_TIME = 0.15   # s: how fast a steady push stops counting as a blow
+SETTLE_IN_STEPS = 5    # control steps at the start where contacts settle in (a touch at frame 1 is no blow)
+FLOOR_SMOOTHING = 0.1  # s: half-width of the running mean a moving floor follows the stance height with
 # Model errors (rad or m, and per second) below this are the capture itself: the model snaps onto it, so
 # the cheap tracking path comes back once a disturbance has settled (it would take seconds to underflow).
 MODEL_SNAP = 1e-9
@@ -84,6 +99,16 @@ class SimResult:
     body_quat: np.ndarray     # (K+1, n, 4) bone frames, world
     wall_time: float
     mj_steps: int
+    range_steps: int = -1     # control steps of the range; rows past it are the settling after it
+    held: bool = False        # the figure was not re-acquired: the bake keeps the physics, no blend-out
+    root_wrench: np.ndarray | None = None   # (K+1, 6) the root actuator's generalised force
+    root_hold: np.ndarray | None = None     # (K+1,) its engagement, 0 released to 1 holding
+    support_force: np.ndarray | None = None  # (K+1,) vertical force the floor and props carry, N
+    releases: tuple = ()      # (frame, "release"/"engage", reason)
+
+    @property
+    def settled_steps(self) -> int:
+        return len(self.qpos) - 1 - self.range_steps if self.range_steps >= 0 else 0
 
     def sample(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Bone heads and rotation matrices at scene frames, interpolated."""
@@ -154,16 +179,25 @@ class Simulation:
         self.schedule = schedule or StrengthSchedule.constant(
             K, settings.joint_strength, settings.root_strength, settings.part_strength)
         self.schedule.check(K)
+        self._impulse_blows: dict[int, list[tuple[int, float]]] = {}
         self.impulses = self._impulse_table(impulses)
         self.k = 0
         self.mj_steps = 0
         self.wall_time = 0.0
         n = len(humanoid.skeleton)
         nj = n - 1
-        self.qpos = np.zeros((K + 1, self.model.nq))
-        self.qvel = np.zeros((K + 1, self.model.nv))
-        self.body_pos = np.zeros((K + 1, n, 3))
-        self.body_quat = np.zeros((K + 1, n, 4))
+        # Rows past K are for the settling after the range (a released figure coming to rest).
+        self.settle_limit = int(round(settings.settle_time / reference.dt))
+        rows = K + 1 + self.settle_limit
+        self.qpos = np.zeros((rows, self.model.nq))
+        self.qvel = np.zeros((rows, self.model.nv))
+        self.body_pos = np.zeros((rows, n, 3))
+        self.body_quat = np.zeros((rows, n, 4))
+        # Per step: the root actuator's generalised force (world linear, local angular), its engagement
+        # and the vertical force the figure's supports (floor, props) carry.
+        self.root_wrench = np.zeros((rows, 6))
+        self.root_hold = np.ones(rows)
+        self.support_force = np.zeros(rows)
         self._mq = np.zeros(self.model.nv)
         self.targets = IntervalTargets.from_reference(reference, humanoid)
         # Reference-model errors (model minus capture), one row per joint, then root linear and angular:
@@ -229,13 +263,60 @@ class Simulation:
         # Alone on the capture's floor there is nothing to hit or fall off: skip the checks.
         self._in_scene = bool((~self._own_geom & ~self._floor_geom).any())
         self._yield = 1.0
-        self._yield_force = YIELD_FORCE_G * 9.81 * humanoid.total_mass
-        self._yield_decay = float(np.exp(-reference.dt / YIELD_RECOVERY))
+        weight = 9.81 * humanoid.total_mass
+        self.release = RootRelease(
+            ReleaseThresholds("AUTO" if settings.root_release == "AUTO" and settings.use_root_actuator else "NEVER",
+                              settings.release_force * weight, settings.release_distance,
+                              math.radians(settings.release_tilt)),
+            reference.dt, settings.root_settling_time)
         self._knocked = False  # a knock displaced the figure: it carries on from where it landed
         self._anchor = np.zeros(3)
         self._settle_rate = reference.dt / ANCHOR_SETTLE
-        # Only scenes ask whether the capture stands on a foot (alone on its floor a figure cannot fall off).
-        self._ref_support = self._capture_support() if self._in_scene else None
+        self._return_decay = float(np.exp(-reference.dt / RETURN_TIME))
+        self._recover_blocked = False  # released when the recover window came: the physics keeps the figure
+        self.settled_steps = 0         # control steps simulated past the range
+        self.brace = 0.0               # 0..1: the arms reaching out for a fall
+        # Where the capture stands, every run: the feet carry the weight, and support is watched.
+        self.stance = self._capture_stance()
+        self._ref_support = self.stance.stance
+        self._share = self.stance.share
+        self._share_any = self._share.any(axis=1).tolist()
+        # A floor that follows the capture's stance height: its offset from the built height per step.
+        self._floor_path = None
+        K = reference.steps
+        if humanoid.floor_mocap >= 0:
+            width = max(1, int(round(FLOOR_SMOOTHING / reference.dt)))
+            padded = np.pad(self.stance.floor, width, mode="edge")
+            smooth = np.convolve(padded, np.ones(2 * width + 1) / (2 * width + 1), mode="valid")
+            self._floor_path = (smooth - humanoid.floor_height).tolist()
+            self.floor_heights = smooth
+            self._floor_z = self.data.mocap_pos[humanoid.floor_mocap]
+        else:
+            self.floor_heights = np.full(K + 1, humanoid.floor_height)
+        feet = np.asarray(humanoid.foot_geoms, dtype=int)
+        self._foot_of_geom = np.full(self.model.ngeom, -1, dtype=np.int64)
+        self._foot_of_geom[feet] = np.arange(len(feet))
+        self._foot_contact = np.zeros(len(feet), dtype=bool)
+        self._foot_cop = np.zeros((len(feet), 3))
+        self._foot_load = np.zeros(len(feet))
+        self._jacp = np.zeros((3, self.model.nv))
+        self._sole_point = np.zeros(3)
+        self._support_now = 0.0
+        self._pressing = 0.0  # the steady part of the hardest contact force, N
+        self._pressing_rate = reference.dt / PRESSING_TIME
+        # The upper arms (joint row, the body of the bone they point at) reach out for a fall.
+        self._brace_arms = []
+        for i, part in enumerate(humanoid.parts):
+            if part.segment == "upper_arm" and i > 0:
+                children = [c for c in range(len(humanoid.parts)) if humanoid.skeleton.parents[c] == i]
+                if children:
+                    self._brace_arms.append((i - 1, int(humanoid.body_ids[children[0]])))
+        # Per geom of this figure: a blow on a hand, forearm, foot or shin is mostly its own strike.
+        distal = {i for i, part in enumerate(humanoid.parts) if part.segment in ("hand", "finger", "forearm", "foot",
+                                                                                 "toe", "shin")}
+        bone_of_body = {int(b): i for i, b in enumerate(humanoid.body_ids)}
+        self._release_scale = np.array([DISTAL_RELEASE if bone_of_body.get(int(b), -1) in distal else 1.0
+                                        for b in self.model.geom_bodyid])
         self._down = np.array([0.0, 0.0, -1.0])
         self._support_gap = None
         self._ray_geom = np.zeros(1, dtype=np.int32)
@@ -248,9 +329,13 @@ class Simulation:
         # for one scalar costs more).
         self._per_step = _PerStep(self._s_root.tolist(), self._strength_changed.tolist(), self._any_weak.tolist(),
                                   strong.tolist())
-        self._limb_give_decay = np.exp(-self.gains.omega * reference.dt / 2.0)
-        # Per geom of this figure: the give a blow on it leaves in each joint (those carrying it).
-        self._geom_give = (1.0 - YIELD_LIMB) * self._carries[self.model.geom_bodyid]
+        self._limb_give_decay = np.full(nj, math.exp(-reference.dt / RESPONSE_TIME))
+        # Per geom of this figure: the give the hardest blow on it leaves in each joint (those carrying it,
+        # and a share in the rest of the body).
+        self._geom_give = (1.0 - YIELD_LIMB) * np.where(self._carries[self.model.geom_bodyid], 1.0, NEIGHBOUR_GIVE)
+        self._yield_full = YIELD_FULL_G * weight
+        self._down_give = np.full(nj, 1.0 - FALLEN_TONE)
+        self._stand_height = float(np.median(reference.root_pos[:, 2])) - humanoid.floor_height
         # Steps for the slowest joint's give to fade from a blow's to below 1e-6, when it snaps to 0
         # (a joint without stiffness never gets its strength back).
         slowest = float(self._limb_give_decay.max()) if nj else 0.5
@@ -286,6 +371,8 @@ class Simulation:
             force = self.settings.impact_scale * np.asarray(imp.impulse, dtype=float) / (span * self.ref.dt)
             for j in range(span):
                 table.setdefault(k + j, []).append((body, force))
+            # A blow as hard as this force: the root may let go, the joints give.
+            self._impulse_blows.setdefault(k, []).append((body, float(np.linalg.norm(force))))
         return table
 
     def _set_state(self, k: int) -> None:
@@ -315,6 +402,8 @@ class Simulation:
         self.qvel[k] = self._d_qvel
         self.body_pos[k] = self._body_xpos()
         self.body_quat[k] = self._body_xquat()
+        self.root_wrench[k] = self._root_actuator + self._root_force
+        self.root_hold[k] = self._yield
 
     def _expected_time(self, k: int) -> float:
         return self._time0 + (k * self.h.substeps - 0.5) * self.model.opt.timestep
@@ -375,7 +464,10 @@ class Simulation:
         """
         m, d, t, g = self.model, self.data, self.targets, self.gains
         nj = self._nj
-        phase = self._recover_phase(k) if k >= self.recover_start else 0.0
+        phase = self._recover_phase(k) if k >= self.recover_start and not self._recover_blocked else 0.0
+        if phase > 0.0 and self.release.released:
+            # Released when the window comes (or during it): what physics made of the figure stays.
+            self._recover_blocked, self._recover_from, phase = True, None, 0.0
         if phase > 0.0 and self._recover_from is None:
             self._seed_model(np.ones(nj, dtype=bool), k, root=True)
             self._recover_from = (self.eps.copy(), self.deps.copy(), k)
@@ -402,6 +494,8 @@ class Simulation:
         else:
             q_m = self._rotate_targets(t.joint_quats[k], e_m[:nj])
             w_m = t.joint_angvel_flat[k] + de_m[:nj].ravel()
+        if self.brace > 0.0:
+            q_m = self._braced(q_m)
         err = self._joint_error(q_m)
         w_now = self._joint_qvel()
         inertia = self.servo.inertia[:nj] if g.adaptive else g.inertia
@@ -415,6 +509,8 @@ class Simulation:
             mq = self._mq
             mujoco.mj_mulM(m, d, mq, t.qacc[k])
             mq += self._d_bias
+            if self._share_any[k] and self._foot_contact.any():
+                self._support_feedforward(k, mq)
             ff += self._mq_joint() if s_dof is None else s_dof * self._mq_joint()
         if not joints_tracking:
             dde = (inertia[:, None] * dde_m[:nj]).ravel()
@@ -477,6 +573,8 @@ class Simulation:
             if root_inertia != self._root_inertia:
                 self._root_inertia = root_inertia
                 self._root_key = None
+        if self._floor_path is not None:
+            self._floor_z[2] = self._floor_path[min(k, len(self._floor_path) - 1)]
         # Apply this interval's hits, clear the last one's.
         if self._hit_bodies:
             d.xfrc_applied[self._hit_bodies] = 0.0
@@ -485,6 +583,10 @@ class Simulation:
             for body, force in self.impulses.get(k, ()):
                 d.xfrc_applied[body, :3] += force
                 self._hit_bodies.append(body)
+            for body, magnitude in self._impulse_blows.get(k, ()):
+                self._give(np.where(self._carries[body], 1.0, NEIGHBOUR_GIVE) * (1.0 - YIELD_LIMB), magnitude)
+                if self.release.thresholds.automatic and magnitude > self.release.thresholds.impact_force:
+                    self.release.release(k, f"an impulse of {magnitude * IMPULSE_STEPS * self.ref.dt:.0f} N*s")
 
     def _joint_gains(self, k: int, phase: float, omega: np.ndarray, inertia: np.ndarray):
         """((kp per joint, kp, kv_track, kv per dof), (strength per joint, per dof or None, may adapt)).
@@ -617,21 +719,100 @@ class Simulation:
             np.subtract(v_lin, qv[:3], de[0])
             np.subtract(w_rot, qv[3:], de[1])
 
-    def _capture_support(self) -> np.ndarray:
-        """(K+1, feet): is each foot geom on the capture's floor at each control step?"""
+    def _capture_stance(self) -> CaptureStance:
+        """Where the capture's feet stand at every control step (see stance.py)."""
         h, ref = self.h, self.ref
-        if not len(h.foot_geoms):
-            return np.zeros((ref.steps + 1, 0), dtype=bool)
         rows = trajectory_qpos(self.model, h.root_qpos, h.joint_qpos,
                                np.concatenate([ref.root_pos, ref.root_quat], axis=1), ref.joint_quats)
-        low = geom_bottoms_along(self.model, rows, h.foot_geoms)
-        return low <= low.min() + SUPPORT_TOLERANCE
+        feet = np.asarray(h.foot_geoms, dtype=int)
+        sole, xy, com = soles_along(self.model, rows, feet, h.body_ids)
+        bone_of_body = {int(b): i for i, b in enumerate(h.body_ids)}
+        sides = np.array([1 if h.parts[bone_of_body[int(self.model.geom_bodyid[g])]].side == "R" else 0
+                          for g in feet], dtype=int)
+        return stance_from_soles(sole, xy, com, ref.dt, sides)
+
+    def _support_feedforward(self, k: int, mq: np.ndarray) -> None:
+        """Let the standing feet carry what the root would: tau -= J_foot^T f over the feet in contact.
+
+        ``mq`` holds the capture's inverse dynamics with the body floating (the root row is the whole
+        force that holds it up); the share of it that the captured stance puts on each foot now in
+        contact is moved onto that foot's sole, so the legs push on the ground and the root is left
+        with the residual (the moment the feet cannot make, and any force beyond friction).
+        """
+        share = self._share[k] * self._foot_contact
+        total = float(share.sum())
+        if total <= 1e-9:
+            return
+        rd = self._rd
+        force = mq[rd:rd + 3].copy()
+        if force[2] <= 0.0:
+            return  # the capture accelerates down faster than gravity: nothing for the ground to carry
+        across = math.hypot(force[0], force[1])
+        limit = SUPPORT_FRICTION * self.settings.friction * force[2]
+        if across > limit:
+            force[:2] *= limit / across
+        m, d = self.model, self.data
+        point, jacp = self._sole_point, self._jacp
+        for i in np.flatnonzero(share).tolist():
+            g = self._foot_list[i]
+            point[:] = self._foot_cop[i] / self._foot_load[i]
+            mujoco.mj_jac(m, d, jacp, None, point, self._foot_bodies[g])
+            mq -= (share[i] / total * force) @ jacp
+
+    def _give(self, give: np.ndarray, force: float) -> None:
+        """Joints soften by ``give`` (at the hardest blow) scaled by how hard ``force`` (N) hits."""
+        scale = min(1.0, force / self._yield_full)
+        if scale <= 0.0:
+            return
+        np.maximum(self._limb_give, give * scale, self._limb_give)
+        self._limb_yielding = True
+        self._give_until = self.k + self._give_steps
+
+    def _braced(self, q_m: np.ndarray) -> np.ndarray:
+        """Joint targets with the arms reaching toward the fall (and the head tucked), by ``brace``."""
+        from_now = self._brace_targets()
+        if from_now is None:
+            return q_m
+        q = q_m.reshape(-1, 4).copy()
+        for j, target in from_now:
+            q[j] = quat.slerp(q[j][None], target[None], self.brace)[0]
+        return q.ravel()
+
+    def _brace_targets(self):
+        """(joint, target) for each upper arm: pointing down toward where the body falls."""
+        d, m = self.data, self.model
+        fall = self._root_qvel[:3].copy()
+        fall[2] = 0.0
+        speed = float(np.linalg.norm(fall))
+        if speed < 0.2:
+            return None
+        fall /= speed
+        want = fall + np.array([0.0, 0.0, -1.0])  # down and forward along the fall: the hands meet the ground
+        want /= np.linalg.norm(want)
+        out = []
+        for j, child in self._brace_arms:
+            body = int(self.h.body_ids[j + 1])
+            parent = int(m.body_parentid[body])
+            # The bone's direction in its body frame, and the wanted one in the joint's frame (parent x zero).
+            along = m.body_pos[child]
+            frame = np.empty(4)
+            mujoco.mju_mulQuat(frame, d.xquat[parent], m.body_quat[body])
+            local = np.empty(3)
+            conj = np.empty(4)
+            mujoco.mju_negQuat(conj, frame)
+            mujoco.mju_rotVecQuat(local, want, conj)
+            out.append((j, quat.from_two_vectors(along, local)))
+        return out
 
     def _unsupported(self) -> bool:
         """The capture stands on a foot here, but below the double's feet there is nothing near."""
         stance = self._ref_support[min(self.k, len(self._ref_support) - 1)]
         if not stance.any():
             return False  # the capture itself is in the air (a run, a jump): so may the double be
+        return self._lowest_gap() >= SUPPORT_GAP
+
+    def _lowest_gap(self) -> float:
+        """Height of the double's lowest foot above the ground straight below it (inf: none below)."""
         m, d = self.model, self.data
         feet = self._foot_geoms
         if self._foot_half is not None:
@@ -641,79 +822,148 @@ class Simulation:
             bottoms = geom_bottoms(m, d, feet).tolist()
         xpos = self._geom_xpos
         gaps = []
-        for i in np.flatnonzero(stance).tolist():
-            g = self._foot_list[i]
+        for i, g in enumerate(self._foot_list):
             start = xpos[g]
             dist = mujoco.mj_ray(m, d, start, self._down, None, 1, self._foot_bodies[g], self._ray_geom)
             if dist >= 0:
                 gaps.append(bottoms[i] - (start[2] - dist))
         self._support_gap = min(gaps) if gaps else None
-        return self._support_gap is None or self._support_gap >= SUPPORT_GAP
+        return math.inf if self._support_gap is None else self._support_gap
 
-    def _update_yield_in_scene(self) -> None:
-        """Let go of the root when the figure is blocked: a wall or a car beats the virtual actuator.
+    def _scan_contacts(self) -> tuple[float, float]:
+        """This step's contacts: which feet stand, the vertical support, and the hardest blow.
 
-        A hard contact with anything but the floor (or the figure itself) drops
-        the root's strength to YIELD_FLOOR at once; it then returns with the
-        root's settling time, so the figure stumbles instead of being dragged
-        through the obstacle on the capture's strings.
+        Returns:
+            (the hardest blow's normal force, N; the same scaled for where it lands, for the release test).
         """
         d = self.data
-        hit = 0.0
+        self._foot_contact[:] = False
+        self._support_now = 0.0
+        if not d.ncon:
+            return 0.0, 0.0
+        contact = d.contact
+        geoms = contact.geom
+        codes = self._geom_code.take(geoms)
+        total = codes[:, 0] + codes[:, 1]
+        rows = np.flatnonzero((total == _OWN) | (total == _OWN + _OTHER))
+        if not len(rows):
+            return 0.0, 0.0
+        # Elliptic cones keep each contact's normal force in its first constraint row (none: -1).
+        addr = contact.efc_address.take(rows)
+        normal = np.abs(d.efc_force.take(np.maximum(addr, 0)))
+        normal *= addr >= 0
+        second = codes[rows, 1]
+        own_second = second == _OWN
+        # The normal runs from geom1 to geom2: its z, turned to point into the figure.
+        normal_z = contact.frame[rows, 2] * np.where(own_second, 1.0, -1.0)
+        own = np.where(own_second, geoms[rows, 1], geoms[rows, 0])
+        support = normal_z > SUPPORT_NORMAL_Z
+        self._support_now = float((normal * normal_z)[support].sum())
+        feet = self._foot_of_geom.take(own)
+        standing = (feet >= 0) & support
+        if standing.any():
+            # Each standing foot's centre of pressure: where the ground pushes on it now.
+            on = feet[standing]
+            w = normal[standing] + 1e-9
+            self._foot_contact[on] = True
+            self._foot_cop[on] = 0.0
+            self._foot_load[on] = 0.0
+            np.add.at(self._foot_cop, on, contact.pos[rows[standing]] * w[:, None])
+            np.add.at(self._foot_load, on, w)
+        # Standing on a prop or a ledge is support, not a blow.
+        blow = ~support & (total[rows] == _OWN + _OTHER)
+        if not blow.any():
+            return 0.0, 0.0
+        force = normal[blow] * self.settings.impact_scale
+        hardest = float(force.max())
+        if hardest > self._limb_yield_force:
+            struck = force > self._limb_yield_force
+            hit_geoms = own[blow][struck]
+            for g, f in zip(hit_geoms.tolist(), force[struck].tolist()):
+                self._give(self._geom_give[g], f)
+        return hardest, float((force / self._release_scale.take(own[blow])).max())
+
+    def _update_release(self, k: int) -> None:
+        """Watch for the world winning (and for the figure being re-acquired); step the root's hold."""
         if self._limb_yielding:
             give = self._limb_give
             give *= self._limb_give_decay
             if self.k >= self._give_until:  # back to full strength: exactly, so the gains stop changing
                 give[:] = 0.0
                 self._limb_yielding = False
-        if d.ncon and self._in_scene and self.k % HIT_EVERY == 0:
-            contact = d.contact
-            geoms = contact.geom
-            codes = self._geom_code.take(geoms)
-            rows = np.flatnonzero(_BLOCKING.take(codes[:, 0] + codes[:, 1]))
-            if len(rows):
-                # Elliptic cones keep each contact's normal force in its first constraint row (none: -1).
-                addr = contact.efc_address.take(rows)
-                if addr.min() >= 0:
-                    normal = np.abs(d.efc_force.take(addr))
+        _, pressing = self._scan_contacts()
+        # A blow is a sudden rise in contact force: leaning on a wall or resting a hand on a box is not.
+        blow = pressing - self._pressing
+        self._pressing += (pressing - self._pressing) * (1.0 if k < SETTLE_IN_STEPS else self._pressing_rate)
+        rel = self.release
+        if rel.thresholds.automatic:
+            k_ref = min(self.k, self.ref.steps)
+            if blow > rel.thresholds.impact_force and k >= SETTLE_IN_STEPS:
+                rel.release(k, f"a blow of {blow:.0f} N")
+            if self.k % SUPPORT_EVERY == 0 and self._per_step.strong[k_ref]:
+                off, tilt, height = self._root_offsets(k_ref)
+                if not rel.released:
+                    if self._unsupported():
+                        rel.release(k, "the ground under the feet is gone")
+                    elif off > rel.thresholds.distance or tilt > rel.thresholds.tilt:
+                        rel.release(k, "pushed too far off the capture")
                 else:
-                    normal = np.abs(d.efc_force.take(np.maximum(addr, 0)))
-                    normal *= addr >= 0
-                # A touch lighter than a limb's threshold neither gives nor knocks (the root's is higher).
-                if normal.max() > self._limb_yield_force:
-                    # Standing on a prop or a ledge is support, not a blow: skip upward-facing contacts
-                    # under the figure (the frame's first row is the normal, from geom1 to geom2).
-                    second = codes[rows, 1]
-                    normal_z = contact.frame[rows, 2] * _TOWARDS_OWN.take(second)
-                    blow = normal_z <= SUPPORT_NORMAL_Z
-                    if blow.any():
-                        hit = float(normal[blow].max())
-                        struck = blow & (normal > self._limb_yield_force)
-                        if struck.any():
-                            # The limbs that struck give: every joint between them and the root.
-                            hits = rows[struck]
-                            own = geoms.ravel().take(2 * hits + (second[struck] == _OWN))
-                            np.maximum(self._limb_give, self._geom_give.take(own, axis=0).max(axis=0),
-                                       self._limb_give)
-                            self._limb_yielding = True
-                            self._give_until = self.k + self._give_steps
-        # Losing the ground the capture stands on (walking off a ledge) also lets go: a puppet held up
-        # in the air is not a stunt. A fall shows over several steps; looking every few keeps the ray
-        # casts cheap.
-        falling = (self._in_scene and self.k % SUPPORT_EVERY == 0 and self._per_step.strong[min(self.k, self.ref.steps)]
-                   and self._unsupported())
-        if hit > self._yield_force or falling:
-            self._yield = YIELD_FLOOR
+                    supported = self._foot_contact.any() and self._lowest_gap() < SUPPORT_TOLERANCE
+                    rel.observe(k, SUPPORT_EVERY, supported, tilt < REACQUIRE_TILT,
+                                off < REACQUIRE_FACTOR * rel.thresholds.distance
+                                and abs(height) < REACQUIRE_HEIGHT)
+            if rel.released or self.brace > 0.0:
+                self._update_brace(k_ref)
+            if rel.released and self.k % SUPPORT_EVERY == 0 and self._is_down():
+                # Knocked down: the muscles let the body lie instead of holding a standing pose on the floor.
+                self._give(self._down_give, self._yield_full)
+        self._yield = rel.step()
+        if rel.released:
             self._knocked = True
-        elif self._yield < 1.0:
-            # Back to full strength exactly once within 1e-6 of it, so the root's gains stop changing.
-            y = 1.0 - (1.0 - self._yield) * self._yield_decay
-            self._yield = y if y < 1.0 - 1e-6 else 1.0
+
+    def _root_offsets(self, k: int) -> tuple[float, float, float]:
+        """The root against where its actuator pulls: (horizontal distance m, tilt rad, height m).
+
+        While released the actuator's target waits with the figure, so the capture's path (with the
+        ground the figure stands on) is the reference then.
+        """
+        qpos = self._root_qpos
+        if self.release.released:
+            target_pos = self.targets.root_pos[min(k, self.ref.steps - 1)]
+            target_quat = self.targets.root_quat[min(k, self.ref.steps - 1)]
+        else:
+            target_pos, target_quat = self._mocap_pos, self._mocap_quat
+        off = math.hypot(qpos[0] - target_pos[0], qpos[1] - target_pos[1])
+        height = float(qpos[2] - target_pos[2])
+        # Tilt: the angle between the world's up seen from the target and from the figure.
+        up_t, up = np.empty(3), np.empty(3)
+        conj = np.empty(4)
+        mujoco.mju_negQuat(conj, target_quat)
+        mujoco.mju_rotVecQuat(up_t, np.array([0.0, 0.0, 1.0]), conj)
+        mujoco.mju_rotVecQuat(up, up_t, qpos[3:])
+        tilt = math.acos(max(-1.0, min(1.0, float(up[2]))))
+        return off, tilt, height
+
+    def _is_down(self) -> bool:
+        """The root lower than half the figure's standing root height over the ground below it."""
+        gap = self._support_gap if self._support_gap is not None else 0.0
+        lowest_foot = self._root_qpos[2] - self.h.floor_height
+        return lowest_foot - gap < DOWN_HEIGHT * self._stand_height
+
+    def _update_brace(self, k: int) -> None:
+        """Arms out while a released figure tips or drops; back in once it is down or re-acquired."""
+        if not self._brace_arms:
+            return
+        off, tilt, height = self._root_offsets(k)
+        falling = self.release.released and (tilt > BRACE_TILT or height < -BRACE_DROP) and \
+            self._root_qpos[2] > 0.25 * self.h.figure_height + self.h.floor_height
+        rate = BRACE_RATE * self.ref.dt
+        self.brace = min(1.0, self.brace + rate) if falling else max(0.0, self.brace - rate)
 
     def _after_step(self, k: int) -> None:
         """Advance the reference model over the interval just simulated."""
-        if self._in_scene:
-            self._update_yield_in_scene()
+        self._update_release(k)
+        self.support_force[min(k + 1, len(self.support_force) - 1)] = self._support_now
         if self._recover_from is not None:
             return
         if not self._model_zero:
@@ -728,12 +978,21 @@ class Simulation:
                 self._model_zero = True
         if self._knocked:
             # Carry on from where the knock left the figure: the root's position offset stays, its
-            # heading returns; the recover window, if any, brings it back at the end. The height
-            # settles onto whatever ground the figure now stands on.
+            # heading returns, and once the root holds again the offset drifts back onto the capture's
+            # path no faster than RETURN_SPEED. The height settles onto whatever ground the figure
+            # now stands on.
             nj = self._nj
             if self._support_gap is not None and self._support_gap < SUPPORT_GAP:
                 # Lower (or raise) the carried height until the standing foot meets the ground.
                 self._anchor[2] -= self._support_gap * self._settle_rate
+            if self._yield >= 1.0:
+                across = self._anchor[:2]
+                step = (1.0 - self._return_decay) * across
+                size = math.hypot(step[0], step[1])
+                cap = RETURN_SPEED * self.ref.dt
+                if size > cap:
+                    step *= cap / size
+                across -= step
             self.eps[nj], self.deps[nj] = self._anchor, 0.0
         # While a part is (nearly) limp the model waits with it, so getting back follows the settling time.
         if self._per_step.any_weak[k] or self._yield < 0.5:
@@ -834,6 +1093,7 @@ class Simulation:
         rq, rd = int(h.root_qpos[0]), self._rd
         self._root_qpos, self._root_qvel = d.qpos[rq:rq + 7], d.qvel[rd:rd + 6]
         self._root_force = d.qfrc_applied[rd:rd + 6]
+        self._root_actuator = d.qfrc_actuator[rd:rd + 6]
         self._mq_root = self._mq[rd:rd + 6]
         self._mocap_pos, self._mocap_quat = d.mocap_pos[h.mocap_id], d.mocap_quat[h.mocap_id]
         self._geom_xpos = d.geom_xpos
@@ -886,13 +1146,75 @@ class Simulation:
         while self.advance(chunk):
             if progress is not None and not progress(self.k / self.ref.steps):
                 raise SimulationCancelled("cancelled by the user; the scene was not changed")
+        self.settle()
         return self.result()
 
+    @property
+    def held(self) -> bool:
+        """Not re-acquired by the range's end: the physics' result stays, with no pull back onto the capture."""
+        return self.release.released or self._recover_blocked
+
+    def settle(self) -> int:
+        """A released figure simulates on past the range, holding its last targets, until it rests.
+
+        Returns:
+            The control steps simulated past the range (0 for a figure back on the capture).
+        """
+        if self.k < self.ref.steps or self.settled_steps or not self.held:
+            return 0
+        return _settle([self], lambda: self._at_rest(), self.settle_limit, None)
+
+    def _at_rest(self) -> bool:
+        q = self._d_qvel
+        rd = self._rd
+        return bool(np.abs(q[rd:rd + 3]).max() < SETTLE_SPEED and np.abs(self._joint_qvel()).max() < 10 * SETTLE_SPEED)
+
     def result(self) -> SimResult:
+        n = self.k + 1
         return SimResult(dt=self.ref.dt, fps=self.ref.fps, frame_start=self.ref.frame_start,
-                         qpos=self.qpos[: self.k + 1], qvel=self.qvel[: self.k + 1],
-                         body_pos=self.body_pos[: self.k + 1], body_quat=self.body_quat[: self.k + 1],
-                         wall_time=self.wall_time, mj_steps=self.mj_steps)
+                         qpos=self.qpos[:n], qvel=self.qvel[:n],
+                         body_pos=self.body_pos[:n], body_quat=self.body_quat[:n],
+                         wall_time=self.wall_time, mj_steps=self.mj_steps, range_steps=self.ref.steps,
+                         held=self.held, root_wrench=self.root_wrench[:n], root_hold=self.root_hold[:n],
+                         support_force=self.support_force[:n],
+                         releases=tuple((float(self.ref.frame_of_step(k)), what, why)
+                                        for k, what, why in self.release.events))
+
+
+def _settle(characters: list, at_rest, limit: int, movers) -> int:
+    """Step past the range until ``at_rest`` holds for SETTLE_HOLD, at most ``limit`` control steps."""
+    first = characters[0]
+    quiet_needed = int(round(SETTLE_HOLD / first.ref.dt))
+    quiet = steps = 0
+    start = time.perf_counter()
+    d = first.data
+    while steps < limit and quiet < quiet_needed:
+        for c in characters:
+            c._set_targets(c.ref.steps)
+        if movers is not None and movers.paths:
+            movers.hold(d, first.ref.steps)
+        mujoco.mj_step(first.model, d, first.h.substeps)
+        steps += 1
+        for c in characters:
+            c.mj_steps += first.h.substeps
+            c._after_step(c.ref.steps)
+            c.k += 1
+            c.settled_steps += 1
+        if not np.abs(d.qvel).max() <= MAX_SPEED:
+            for c in characters:  # a blow-up past the range: keep what settled before it
+                c.k -= 1
+                c.settled_steps -= 1
+            steps -= 1
+            break
+        for c in characters:
+            c._record(c.k)
+        if movers is not None:
+            movers.record(d, first.k)
+        quiet = quiet + 1 if at_rest() else 0
+    elapsed = time.perf_counter() - start
+    for c in characters:
+        c.wall_time += elapsed
+    return steps
 
 
 def _smoothstep(x: float) -> float:
@@ -969,15 +1291,21 @@ class IntervalTargets:
         qvel[:, h.joint_dofs.ravel()] = ref.joint_angvel.reshape(ref.steps + 1, -1)
         root_quat = quat.slerp(ref.root_quat[lo], ref.root_quat[hi], 0.5)
         linvel = 0.5 * (ref.root_linvel[lo] + ref.root_linvel[hi])
+        # One more row, past the range: the last pose held still, for settling after it.
+        last = ref.steps
+        zeros = np.zeros
         return cls(
-            joint_quats=quat.slerp(ref.joint_quats[lo], ref.joint_quats[hi], 0.5),
-            joint_angvel=0.5 * (ref.joint_angvel[lo] + ref.joint_angvel[hi]),
-            root_pos=0.5 * (ref.root_pos[lo] + ref.root_pos[hi]),
-            root_quat=root_quat,
-            root_vel_local=np.concatenate([quat.rotate(quat.conj(root_quat), linvel),
-                                           0.5 * (ref.root_angvel[lo] + ref.root_angvel[hi])], axis=1),
-            root_vel_world=linvel,
-            qacc=(qvel[hi] - qvel[lo]) / ref.dt,
+            joint_quats=np.concatenate([quat.slerp(ref.joint_quats[lo], ref.joint_quats[hi], 0.5),
+                                        ref.joint_quats[last][None]]),
+            joint_angvel=np.concatenate([0.5 * (ref.joint_angvel[lo] + ref.joint_angvel[hi]),
+                                         zeros((1,) + ref.joint_angvel.shape[1:])]),
+            root_pos=np.concatenate([0.5 * (ref.root_pos[lo] + ref.root_pos[hi]), ref.root_pos[last][None]]),
+            root_quat=np.concatenate([root_quat, ref.root_quat[last][None]]),
+            root_vel_local=np.concatenate([np.concatenate([quat.rotate(quat.conj(root_quat), linvel),
+                                                           0.5 * (ref.root_angvel[lo] + ref.root_angvel[hi])],
+                                                          axis=1), zeros((1, 6))]),
+            root_vel_world=np.concatenate([linvel, zeros((1, 3))]),
+            qacc=np.concatenate([(qvel[hi] - qvel[lo]) / ref.dt, zeros((1, h.model.nv))]),
         )
 
 
@@ -1035,7 +1363,28 @@ class SceneSimulation:
         while self.advance(chunk):
             if progress is not None and not progress(self.k / self.ref.steps):
                 raise SimulationCancelled("cancelled by the user; the scene was not changed")
+        self.settle()
         return [c.result() for c in self.characters]
+
+    def settle(self) -> int:
+        """Figures that were not re-acquired, and props still moving, simulate on past the range to rest.
+
+        Returns:
+            The control steps simulated past the range.
+        """
+        first = self.characters[0]
+        if self.k < self.ref.steps or first.settled_steps:
+            return 0
+        if not (any(c.held for c in self.characters) or self.movers.moving(self.data, SETTLE_SPEED)):
+            return 0
+        d = self.data
+
+        def at_rest() -> bool:
+            return (not self.movers.moving(d, SETTLE_SPEED)
+                    and all(c._at_rest() for c in self.characters if c.held))
+        steps = _settle(self.characters, at_rest, first.settle_limit, self.movers)
+        self.k += steps
+        return steps
 
     def mover_poses(self) -> dict[str, np.ndarray]:
         """(K+1, 7) world pose per dynamic or kinematic collider, at control steps."""

@@ -145,12 +145,13 @@ class Movers:
     """Drives kinematic colliders along their paths and records every mover's pose."""
 
     def __init__(self, world: World, model: mujoco.MjModel, frame_start: float, fps: float, dt: float,
-                 steps: int) -> None:
+                 steps: int, extra: int = 0) -> None:
         self.world = world
         self.dt = dt
         self.names = [c.name for c in world.movers]
         self._ids = np.array([world.body_ids[n] for n in self.names], dtype=int)
-        self._all = np.zeros((steps + 1, len(self.names), 7))
+        # Rows past the range hold the settling of the props after it.
+        self._all = np.zeros((steps + 1 + extra, len(self.names), 7))
         self.paths = {}
         for c in world.movers:
             if c.role != "KINEMATIC":
@@ -174,6 +175,25 @@ class Movers:
             data.qpos[q + 3:q + 7] = rot[k]
             data.qvel[v:v + 3] = lin[k]
             data.qvel[v + 3:v + 6] = ang[k]
+
+    def hold(self, data: mujoco.MjData, k: int) -> None:
+        """Kinematic movers parked where their path is at step k, still (past the range)."""
+        for name, (pos, rot, _, _) in self.paths.items():
+            q, v = self.world.qpos_adr[name], self.world.dof_adr[name]
+            data.qpos[q:q + 3] = pos[k]
+            data.qpos[q + 3:q + 7] = rot[k]
+            data.qvel[v:v + 6] = 0.0
+
+    def moving(self, data: mujoco.MjData, speed: float) -> bool:
+        """A dynamic prop moves faster than ``speed`` (m/s, or rad/s over 10)."""
+        for c in self.world.movers:
+            if c.role == "KINEMATIC":
+                continue
+            v = self.world.dof_adr[c.name]
+            w = data.qvel[v:v + 6]
+            if np.abs(w[:3]).max() > speed or np.abs(w[3:]).max() > 10 * speed:
+                return True
+        return False
 
     def record(self, data: mujoco.MjData, k: int) -> None:
         if len(self._ids):

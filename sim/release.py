@@ -1,0 +1,83 @@
+"""When the world wins: releasing the root virtual actuator, and taking hold again.
+
+The root force is an invisible hand. It is right while the figure follows the capture, and wrong once
+the world has taken over: after a hard hit, when the feet have lost the ground the capture stands on, or
+when the figure is pushed too far off its path to come back. Then it fades out within a few
+hundredths of a second and the body is left to physics. It takes hold again, ramped over the root's
+settling time, only once the figure stands supported, near upright and near the capture's path
+(Zordan et al. 2005; the pin weights of PuppetMaster and Ragdoll Dynamics).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+RELEASE_MODES = ("AUTO", "KEYED", "NEVER")
+RELEASE_TIME = 0.03       # s: time constant of the fade when the world wins
+REACQUIRE_TIME = 0.1      # s: the figure must stand re-acquired this long before the root takes hold
+REACQUIRE_TILT = math.radians(15.0)
+REACQUIRE_HEIGHT = 0.12   # m: root height off the capture's (plus the ground it now stands on)
+REACQUIRE_FACTOR = 2.0    # the distance that re-acquires is this times the release distance
+HOLD_EPSILON = 1e-4
+
+
+@dataclass(frozen=True)
+class ReleaseThresholds:
+    """When the root lets go (mode AUTO): the user's settings in SI units."""
+
+    mode: str = "AUTO"
+    impact_force: float = 350.0     # N: a blow on the body harder than this
+    distance: float = 0.3           # m: the root this far off where the actuator pulls it
+    tilt: float = math.radians(35)  # rad: the root turned this far off its target
+
+    @property
+    def automatic(self) -> bool:
+        return self.mode == "AUTO"
+
+
+@dataclass
+class RootRelease:
+    """The root actuator's engagement, 0 (released) to 1 (holding), stepped once per control step."""
+
+    thresholds: ReleaseThresholds
+    dt: float
+    settle_time: float              # s: the ramp back to full hold
+    hold: float = 1.0
+    released: bool = False
+    events: list = field(default_factory=list)   # (step, "release"/"engage", reason)
+    _good_steps: int = 0
+
+    def release(self, k: int, reason: str) -> None:
+        """The world won at step ``k``: fade the hand out."""
+        self._good_steps = 0
+        if not self.released:
+            self.released = True
+            self.events.append((k, "release", reason))
+
+    def observe(self, k: int, steps: int, supported: bool, upright: bool, near: bool) -> None:
+        """A released figure seen over ``steps`` control steps: re-acquired once it stays good long enough."""
+        if not self.released:
+            return
+        if supported and upright and near:
+            self._good_steps += steps
+            if self._good_steps * self.dt >= REACQUIRE_TIME:
+                self.released = False
+                self._good_steps = 0
+                self.events.append((k, "engage", "supported, upright and on the capture's path"))
+        else:
+            self._good_steps = 0
+
+    def step(self) -> float:
+        """Advance the engagement by one control step; returns it."""
+        if self.released:
+            if self.hold > 0.0:
+                h = self.hold * math.exp(-self.dt / RELEASE_TIME)
+                self.hold = h if h > HOLD_EPSILON else 0.0
+        elif self.hold < 1.0:
+            h = self.hold + self.dt / max(self.settle_time, self.dt)
+            self.hold = h if h < 1.0 else 1.0
+        return self.hold
+
+    @property
+    def release_count(self) -> int:
+        return sum(1 for _, what, _ in self.events if what == "release")

@@ -1,0 +1,171 @@
+"""Where the capture stands: each foot geom's stance at every control step, and how the weight splits.
+
+A foot is in stance when its sole is near the floor it stands on and slow. The floor is found from the
+capture itself (a rolling lowest sole), so a capture whose floor drifts a few centimetres over the clip
+still has its stance phases; the stance floor height per step is what the simulated floor follows.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+STANCE_HEIGHT = 0.03   # m: a sole this close to the floor it stands on
+STANCE_SPEED = 0.6     # m/s: ... and moving slower than this over the ground
+FLOOR_WINDOW = 1.0     # s: the rolling window of the lowest sole
+SHARE_SMOOTHING = 0.05  # s: weight moves from foot to foot over about this long
+
+
+@dataclass(frozen=True)
+class CaptureStance:
+    """Per control step k = 0..K and foot geom i."""
+
+    stance: np.ndarray   # (K+1, F) bool
+    share: np.ndarray    # (K+1, F) share of the body's weight on each foot geom; rows sum to 1 or 0
+    sole: np.ndarray     # (K+1, F) lowest z of each foot geom
+    floor: np.ndarray    # (K+1,) height of the floor the capture stands on
+
+    @property
+    def floor_height(self) -> float:
+        """One height for a flat floor: the median stance sole."""
+        if self.stance.any():
+            return float(np.median(self.sole[self.stance]))
+        return float(self.sole.min()) if self.sole.size else 0.0
+
+
+def soles_along(model: mujoco.MjModel, qpos_rows: np.ndarray, geoms: np.ndarray,
+                bodies: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(lowest z (K, F), centre xy (K, F, 2), centre of mass xy (K, 2)) of one figure along a trajectory.
+
+    Args:
+        model: the compiled model.
+        qpos_rows: full qpos rows, one per step.
+        geoms: the foot geoms.
+        bodies: the figure's bodies, for its centre of mass.
+    Returns:
+        The sole heights, the foot centres on the ground and the centre of mass on the ground.
+    """
+    data = mujoco.MjData(model)
+    geoms = np.asarray(geoms, dtype=int)
+    bodies = np.asarray(bodies, dtype=int)
+    mass = model.body_mass[bodies]
+    sole = np.empty((len(qpos_rows), len(geoms)))
+    xy = np.empty((len(qpos_rows), len(geoms), 2))
+    com = np.empty((len(qpos_rows), 2))
+    for k, q in enumerate(qpos_rows):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        sole[k] = geom_bottoms(model, data, geoms)
+        xy[k] = data.geom_xpos[geoms, :2]
+        com[k] = mass @ data.xipos[bodies, :2] / mass.sum()
+    return sole, xy, com
+
+
+def stance_from_soles(sole: np.ndarray, xy: np.ndarray, com: np.ndarray, dt: float,
+                      sides: np.ndarray | None = None) -> CaptureStance:
+    """Stance flags, weight shares and the stance floor from sole heights and positions.
+
+    Args:
+        sole: (K, F) lowest z of each foot geom.
+        xy: (K, F, 2) foot geom centres on the ground.
+        com: (K, 2) the body's centre of mass on the ground.
+        dt: seconds between rows.
+        sides: (F,) 0 for a left foot geom, 1 for a right one; the weight splits between the sides by
+            where the centre of mass lies between them.
+    Returns:
+        The capture's stance.
+    """
+    K, F = sole.shape
+    if K == 0 or F == 0:
+        return CaptureStance(np.zeros((K, F), dtype=bool), np.zeros((K, F)), sole, np.zeros(K))
+    half = max(1, int(round(FLOOR_WINDOW / dt / 2)))
+    lowest = sole.min(axis=1)
+    padded = np.pad(lowest, half, mode="edge")
+    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1)
+    ground = windows.min(axis=1)[:K]
+    speed = np.zeros((K, F))
+    if K > 1:
+        v = np.linalg.norm(np.diff(xy, axis=0), axis=2) / dt
+        speed[1:] = v
+        speed[0] = v[0]
+        speed[1:-1] = np.minimum(v[:-1], v[1:])  # either side of a step: a planted foot is slow on one
+    stance = (sole - ground[:, None] < STANCE_HEIGHT) & (speed < STANCE_SPEED)
+    floor = _stance_floor(sole, stance, ground)
+    share = _shares(stance, xy, com, sides if sides is not None else np.zeros(F, dtype=int), dt)
+    return CaptureStance(stance, share, sole, floor)
+
+
+def _stance_floor(sole: np.ndarray, stance: np.ndarray, ground: np.ndarray) -> np.ndarray:
+    """The stance soles' height, carried across flight phases (held, or interpolated between stances)."""
+    K = len(sole)
+    any_stance = stance.any(axis=1)
+    if not any_stance.any():
+        return ground.copy()
+    level = np.where(stance, sole, np.inf).min(axis=1)
+    known = np.flatnonzero(any_stance)
+    return np.interp(np.arange(K), known, level[known])
+
+
+def _shares(stance: np.ndarray, xy: np.ndarray, com: np.ndarray, sides: np.ndarray, dt: float) -> np.ndarray:
+    K, F = stance.shape
+    side_share = np.zeros((K, 2))
+    for s in (0, 1):
+        on = stance[:, sides == s]
+        side_share[:, s] = on.any(axis=1)
+    both = side_share.all(axis=1)
+    if both.any():
+        # Double stance: each side carries by how close the centre of mass is to it (lever rule).
+        centre = np.zeros((K, 2, 2))
+        for s in (0, 1):
+            cols = sides == s
+            w = stance[:, cols].astype(float)
+            n = np.maximum(w.sum(axis=1), 1.0)
+            centre[:, s] = (xy[:, cols] * w[:, :, None]).sum(axis=1) / n[:, None]
+        axis = centre[:, 1] - centre[:, 0]
+        length2 = np.maximum(np.einsum("ij,ij->i", axis, axis), 1e-9)
+        t = np.clip(np.einsum("ij,ij->i", com - centre[:, 0], axis) / length2, 0.0, 1.0)
+        side_share[both, 0] = 1.0 - t[both]
+        side_share[both, 1] = t[both]
+    share = np.zeros((K, F))
+    for s in (0, 1):
+        cols = np.flatnonzero(sides == s)
+        if not len(cols):
+            continue
+        on = stance[:, cols].astype(float)
+        n = on.sum(axis=1)
+        share[:, cols] = np.divide(on * side_share[:, s:s + 1], n[:, None], out=np.zeros_like(on),
+                                   where=n[:, None] > 0)
+    # Weight moves over a short time, not in one step: heel strike is a ramp, not a jolt.
+    width = max(1, int(round(SHARE_SMOOTHING / dt)))
+    if width > 1 and K > width:
+        kernel = np.ones(width) / width
+        padded = np.pad(share, ((width // 2, width - 1 - width // 2), (0, 0)), mode="edge")
+        smooth = np.stack([np.convolve(padded[:, i], kernel, mode="valid") for i in range(F)], axis=1)
+        share = np.where(stance, smooth, 0.0)
+    total = share.sum(axis=1, keepdims=True)
+    return np.divide(share, total, out=np.zeros_like(share), where=total > 1e-9)
+
+
+def _geom_bottom(model: mujoco.MjModel, data: mujoco.MjData, g: int) -> float:
+    z = data.geom_xpos[g, 2]
+    rz = data.geom_xmat[g].reshape(3, 3)[2]
+    size = model.geom_size[g]
+    kind = model.geom_type[g]
+    if kind == mujoco.mjtGeom.mjGEOM_BOX:
+        return float(z - np.abs(rz) @ size)
+    if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
+        return float(z - abs(rz[2]) * size[1] - size[0])
+    return float(z - size[0])
+
+
+_BOX = int(mujoco.mjtGeom.mjGEOM_BOX)  # numpy compares a plain int far faster than the binding's enum
+
+
+def geom_bottoms(model: mujoco.MjModel, data: mujoco.MjData, geoms: np.ndarray) -> np.ndarray:
+    """Lowest world z of each geom; boxes (the feet) in one vectorised pass."""
+    geoms = np.asarray(geoms, dtype=int)
+    if len(geoms) and (model.geom_type[geoms] == _BOX).all():
+        rz = data.geom_xmat[geoms][:, 6:9]  # row 2 of each rotation
+        return data.geom_xpos[geoms, 2] - np.einsum("ij,ij->i", np.abs(rz), model.geom_size[geoms])
+    return np.array([_geom_bottom(model, data, int(g)) for g in geoms])
