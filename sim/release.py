@@ -14,10 +14,12 @@ from dataclasses import dataclass, field
 
 RELEASE_MODES = ("AUTO", "KEYED", "NEVER")
 RELEASE_TIME = 0.03       # s: time constant of the fade when the world wins
-REACQUIRE_TIME = 0.1      # s: the figure must stand re-acquired this long before the root takes hold
-REACQUIRE_TILT = math.radians(15.0)
+REACQUIRE_TIME = 0.05     # s: the figure must stand re-acquired this long before the root takes hold
+MIN_RELEASE = 0.15        # s: a release lasts at least this long, so a shove plays out
+REACQUIRE_TILT = math.radians(25.0)
 REACQUIRE_HEIGHT = 0.12   # m: root height off the capture's (plus the ground it now stands on)
 REACQUIRE_FACTOR = 2.0    # the distance that re-acquires is this times the release distance
+REACQUIRE_DRIFT = 1.2     # m/s: the root's speed off the capture's, below which a push has played out
 HOLD_EPSILON = 1e-4
 
 
@@ -46,12 +48,14 @@ class RootRelease:
     released: bool = False
     events: list = field(default_factory=list)   # (step, "release"/"engage", reason)
     _good_steps: int = 0
+    _released_at: int = 0
 
     def release(self, k: int, reason: str) -> None:
         """The world won at step ``k``: fade the hand out."""
         self._good_steps = 0
         if not self.released:
             self.released = True
+            self._released_at = k
             self.events.append((k, "release", reason))
 
     def observe(self, k: int, steps: int, supported: bool, upright: bool, near: bool) -> None:
@@ -60,6 +64,8 @@ class RootRelease:
             return
         if supported and upright and near:
             self._good_steps += steps
+            if (k - self._released_at) * self.dt < MIN_RELEASE:
+                return
             if self._good_steps * self.dt >= REACQUIRE_TIME:
                 self.released = False
                 self._good_steps = 0

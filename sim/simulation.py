@@ -40,7 +40,7 @@ from .body_parts import GROUPS
 from .errors import InvalidSetting, SimulationCancelled, SimulationDiverged
 from .humanoid import Humanoid, geom_bottoms, geom_bottoms_along, trajectory_qpos
 from .reference import Reference
-from .release import REACQUIRE_FACTOR, REACQUIRE_HEIGHT, REACQUIRE_TILT, ReleaseThresholds, RootRelease
+from .release import REACQUIRE_DRIFT, REACQUIRE_FACTOR, REACQUIRE_HEIGHT, REACQUIRE_TILT, ReleaseThresholds, RootRelease
 from .schedule import Impulse, StrengthSchedule
 from .settings import SimSettings
 from .stance import CaptureStance, soles_along, stance_from_soles
@@ -67,12 +67,14 @@ SETTLE_HOLD = 0.3     # s: ... for this long
 BRACE_TILT = math.radians(25.0)  # a released figure tipped this far braces for the fall
 BRACE_DROP = 0.12     # m: ... or with its root this far below the capture's
 BRACE_RATE = 6.0      # 1/s: how fast the arms go out
-RETURN_SPEED = 0.25   # m/s: a re-acquired figure's way back onto the capture's path, at most this fast
-RETURN_TIME = 1.0     # s: ... and with this time constant
+RETURN_SPEED = 0.5   # m/s: a re-acquired figure's way back onto the capture's path, at most this fast
+RETURN_TIME = 0.4     # s: ... and with this time constant
 FALLEN_TONE = 0.15    # joint strength of a figure lying where it was knocked down
 DOWN_HEIGHT = 0.5     # ... down: its root below this share of its standing height above the ground
 PRESSING_TIME = 0.15   # s: how fast a steady push stops counting as a blow
 SETTLE_IN_STEPS = 5    # control steps at the start where contacts settle in (a touch at frame 1 is no blow)
+RECOVER_SPEEDS = (0.4, 1.0, 3.0)  # m/s, rad/s root, rad/s joints: a return onto the capture goes no faster
+RECOVER_CHECK_EVERY = 10  # control steps between checks whether the return must start early
 FLOOR_SMOOTHING = 0.1  # s: half-width of the running mean a moving floor follows the stance height with
 # Model errors (rad or m, and per second) below this are the capture itself: the model snaps onto it, so
 # the cheap tracking path comes back once a disturbance has settled (it would take seconds to underflow).
@@ -214,6 +216,7 @@ class Simulation:
         self.servo = mrac.AdaptiveServo(np.concatenate([self.gains.inertia, self.gains.root_inertia]),
                                         np.concatenate([self.gains.torque_limit, self.gains.root_limits]), 3)
         self.recover_start = max(0, K - settings.recover_steps(reference.fps))
+        self._recover_wanted = self.recover_start < K
         self._recover_from = None
         # _carries[body, j]: ball joint j lies between that body and the root (so moves it).
         self._carries = np.zeros((self.model.nbody, nj), dtype=bool)
@@ -426,6 +429,20 @@ class Simulation:
             self.deps[nj + 1] = qvel[3:] - r.root_angvel[k]
         self._model_zero = False
 
+    def _recover_need(self, k: int) -> int:
+        """Control steps a smooth return from here onto the capture needs without outrunning RECOVER_SPEEDS."""
+        t, nj = self.targets, self._nj
+        qpos = self._root_qpos
+        dist = float(np.linalg.norm(qpos[:3] - t.root_pos[k]))
+        turn = np.empty(3)
+        mujoco.mju_subQuat(turn, t.root_quat[k], qpos[3:])
+        joints = _log_relative(t.joint_quats[k], self._joint_qpos().reshape(nj, 4)) if nj else np.zeros((1, 3))
+        joint = float(np.sqrt(np.einsum("ij,ij->i", joints, joints)).max())
+        # A cubic blend's peak rate is 1.5x its mean.
+        seconds = 1.5 * max(dist / RECOVER_SPEEDS[0], float(np.linalg.norm(turn)) / RECOVER_SPEEDS[1],
+                            joint / RECOVER_SPEEDS[2])
+        return int(math.ceil(seconds / self.ref.dt))
+
     def _recover_phase(self, k: float) -> float:
         """0 before the recover window, rising to 1 at the range's last step."""
         K = self.ref.steps
@@ -464,6 +481,11 @@ class Simulation:
         """
         m, d, t, g = self.model, self.data, self.targets, self.gains
         nj = self._nj
+        if (self._knocked and self._recover_wanted and self._recover_from is None and not self._recover_blocked
+                and k < self.recover_start and k % RECOVER_CHECK_EVERY == 0 and self._yield >= 1.0
+                and self.ref.steps - k <= self._recover_need(k)):
+            # The way back is longer than the window: start early, so the return stays at the capture's speeds.
+            self.recover_start = k
         phase = self._recover_phase(k) if k >= self.recover_start and not self._recover_blocked else 0.0
         if phase > 0.0 and self.release.released:
             # Released when the window comes (or during it): what physics made of the figure stays.
@@ -909,9 +931,13 @@ class Simulation:
                         rel.release(k, "pushed too far off the capture")
                 else:
                     supported = self._foot_contact.any() and self._lowest_gap() < SUPPORT_TOLERANCE
+                    # Near the path, and no longer carried away from it: a shove plays out before the hand
+                    # takes hold again.
+                    drift = self._root_qvel[:2] - self.targets.root_vel_world[min(k_ref, self.ref.steps), :2]
                     rel.observe(k, SUPPORT_EVERY, supported, tilt < REACQUIRE_TILT,
                                 off < REACQUIRE_FACTOR * rel.thresholds.distance
-                                and abs(height) < REACQUIRE_HEIGHT)
+                                and abs(height) < REACQUIRE_HEIGHT
+                                and math.hypot(drift[0], drift[1]) < REACQUIRE_DRIFT)
             if rel.released or self.brace > 0.0:
                 self._update_brace(k_ref)
             if rel.released and self.k % SUPPORT_EVERY == 0 and self._is_down():
