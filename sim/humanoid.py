@@ -24,6 +24,9 @@ from .stance import geom_bottoms, soles_along, stance_from_soles
 ROOT_TARGET = "stunt_double_root_target"
 FLOOR = "floor"
 FLOOR_BODY = "floor_body"
+FOOT_SOLREF = [0.005, 1.0]
+FOOT_SOLIMP = [0.95, 0.99, 0.001, 0.5, 2.0]
+FOOT_PRIORITY = 1  # contacts of a foot take its friction, not the floor's or a prop's
 CONTACT_SOLREF = [0.01, 1.0]  # stiffer than MuJoCo's 0.02 s so landings sink millimetres, not centimetres
 
 
@@ -249,6 +252,9 @@ def _add_character(spec: mujoco.MjSpec, inp: CharacterModelInput, prefix: str, b
                 g.fromto = shape.fromto
             if part.segment in ("foot", "toe"):
                 foot_geom_names.append(name)
+                g.priority = FOOT_PRIORITY  # the foot's friction (which follows the capture's grip) wins
+                # Feet carry the body: a stiffer contact keeps a loaded sole or a pivoting edge out of the floor.
+                g.solref, g.solimp = FOOT_SOLREF, FOOT_SOLIMP
             g.rgba = _part_colour(groups[i])
 
     target = spec.worldbody.add_body(name=prefix + ROOT_TARGET, mocap=True, pos=root_qpos[0, :3], quat=root_qpos[0, 3:])

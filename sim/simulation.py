@@ -61,7 +61,8 @@ YIELD_FULL_G = 2.0    # contact force (body weights) that takes a limb down to Y
 NEIGHBOUR_GIVE = 0.35  # joints off the struck chain give this share of its give
 RESPONSE_TIME = 0.35  # s: a yielded joint's strength returns with this time constant
 DISTAL_RELEASE = 4.0  # a blow on a hand, forearm, foot or shin releases the root only at this times the force
-SUPPORT_FRICTION = 0.8  # the feet's share of the root's horizontal force stays inside this much of friction
+SUPPORT_FRICTION = 0.2  # the feet take the root's horizontal force up to this share of their load (the rest
+# stays on the root: capture feet slip, and a double that pushes harder than its grip skates)
 SETTLE_SPEED = 0.08   # m/s (and rad/s / 10 for joints): the figure and the props are at rest below this
 SETTLE_HOLD = 0.3     # s: ... for this long
 BRACE_TILT = math.radians(25.0)  # a released figure tipped this far braces for the fall
@@ -75,6 +76,11 @@ PRESSING_TIME = 0.15   # s: how fast a steady push stops counting as a blow
 SETTLE_IN_STEPS = 5    # control steps at the start where contacts settle in (a touch at frame 1 is no blow)
 RECOVER_SPEEDS = (0.4, 1.0, 3.0)  # m/s, rad/s root, rad/s joints: a return onto the capture goes no faster
 RECOVER_CHECK_EVERY = 10  # control steps between checks whether the return must start early
+ROOT_STANCE_GIVE = 0.7  # share of the root's vertical error it lets be while the feet carry the body
+FOOT_MISS_OK = 0.01    # m: a standing foot this close to the captured one carries the capture's load ...
+FOOT_MISS_FULL = 0.03  # ... and none of it this far off
+GLITCH_SECONDS = 0.5  # around a capture glitch the root is not released for being off the capture
+SINK_MARGIN = 0.02      # m: the capture sinks this far through its floor before the floor gives way
 FLOOR_SMOOTHING = 0.1  # s: half-width of the running mean a moving floor follows the stance height with
 # Model errors (rad or m, and per second) below this are the capture itself: the model snaps onto it, so
 # the cheap tracking path comes back once a disturbance has settled (it would take seconds to underflow).
@@ -284,6 +290,12 @@ class Simulation:
         self._ref_support = self.stance.stance
         self._share = self.stance.share
         self._share_any = self._share.any(axis=1).tolist()
+        K = reference.steps
+        step_frames = reference.frame_of_step(np.arange(K + 1))
+        near = np.zeros(K + 1, dtype=bool)
+        for f in reference.glitch_frames:
+            near |= np.abs(step_frames - f) <= GLITCH_SECONDS * reference.fps
+        self._near_glitch = near.tolist()
         # A floor that follows the capture's stance height: its offset from the built height per step.
         self._floor_path = None
         K = reference.steps
@@ -291,6 +303,12 @@ class Simulation:
             width = max(1, int(round(FLOOR_SMOOTHING / reference.dt)))
             padded = np.pad(self.stance.floor, width, mode="edge")
             smooth = np.convolve(padded, np.ones(2 * width + 1) / (2 * width + 1), mode="valid")
+            if self.stance.sole.size:
+                # Where the captured feet go through their own floor (a landing that sinks), the floor
+                # gives way under them: the double should not stub its toes on what the capture passed.
+                lowest = np.pad(self.stance.sole.min(axis=1), width, mode="edge")
+                under = np.lib.stride_tricks.sliding_window_view(lowest, 2 * width + 1).min(axis=1)
+                smooth = np.minimum(smooth, under + SINK_MARGIN)
             self._floor_path = (smooth - humanoid.floor_height).tolist()
             self.floor_heights = smooth
             self._floor_z = self.data.mocap_pos[humanoid.floor_mocap]
@@ -300,11 +318,18 @@ class Simulation:
         self._foot_of_geom = np.full(self.model.ngeom, -1, dtype=np.int64)
         self._foot_of_geom[feet] = np.arange(len(feet))
         self._foot_contact = np.zeros(len(feet), dtype=bool)
+        # Foot friction per step: the capture's grip while the root holds, plain friction once released.
+        self._grip = self.stance.grip(settings.friction) if len(feet) else None
+        self._grip_feet = feet
+        self._grip_now = None
+        self._stance_xy = self.stance.xy if len(feet) else None
+        self._full_grip = np.full(len(feet), settings.friction)
         self._foot_cop = np.zeros((len(feet), 3))
         self._foot_load = np.zeros(len(feet))
         self._jacp = np.zeros((3, self.model.nv))
         self._sole_point = np.zeros(3)
         self._support_now = 0.0
+        self._standing = False
         self._pressing = 0.0  # the steady part of the hardest contact force, N
         self._pressing_rate = reference.dt / PRESSING_TIME
         # The upper arms (joint row, the body of the bone they point at) reach out for a fall.
@@ -531,7 +556,8 @@ class Simulation:
             mq = self._mq
             mujoco.mj_mulM(m, d, mq, t.qacc[k])
             mq += self._d_bias
-            if self._share_any[k] and self._foot_contact.any():
+            self._standing = self._share_any[k] and bool(self._foot_contact.any())
+            if self._standing:
                 self._support_feedforward(k, mq)
             ff += self._mq_joint() if s_dof is None else s_dof * self._mq_joint()
         if not joints_tracking:
@@ -597,6 +623,11 @@ class Simulation:
                 self._root_key = None
         if self._floor_path is not None:
             self._floor_z[2] = self._floor_path[min(k, len(self._floor_path) - 1)]
+        if self._grip is not None:
+            grip = self._grip[min(k, len(self._grip) - 1)] if not self._knocked else self._full_grip
+            if grip is not self._grip_now:
+                m.geom_friction[self._grip_feet, 0] = grip
+                self._grip_now = grip
         # Apply this interval's hits, clear the last one's.
         if self._hit_bodies:
             d.xfrc_applied[self._hit_bodies] = 0.0
@@ -671,6 +702,11 @@ class Simulation:
             mujoco.mju_quatIntegrate(q_target, er[1], 1.0)
             self._mocap_pos[:] = t.root_pos[k] + er[0]
         self._mocap_quat[:] = q_target
+        if self._standing:
+            # Standing, the legs on the floor set the height: the root's vertical pull gives way by
+            # ROOT_STANCE_GIVE, so a capture foot that dips under the floor does not drive the sole into it.
+            pos = self._mocap_pos
+            pos[2] += ROOT_STANCE_GIVE * (self._root_qpos[2] - pos[2])
         # Unit gains (strength 1) follow the recover window's stiffening (a function of phase) and
         # adaptation (which clears the key); the actuators' coefficients also follow strength.
         if phase != self._root_key:
@@ -762,6 +798,12 @@ class Simulation:
         with the residual (the moment the feet cannot make, and any force beyond friction).
         """
         share = self._share[k] * self._foot_contact
+        if self._stance_xy is not None:
+            # A foot that has come away from where the capture plants it cannot take the capture's load
+            # (the capture pivots or skates on it): the root keeps carrying that share.
+            off = self.data.geom_xpos[self._grip_feet, :2] - self._stance_xy[k]
+            miss = np.sqrt(np.einsum("ij,ij->i", off, off))
+            share = share * np.clip((FOOT_MISS_FULL - miss) / (FOOT_MISS_FULL - FOOT_MISS_OK), 0.0, 1.0)
         total = float(share.sum())
         if total <= 1e-9:
             return
@@ -924,7 +966,9 @@ class Simulation:
                 rel.release(k, f"a blow of {blow:.0f} N")
             if self.k % SUPPORT_EVERY == 0 and self._per_step.strong[k_ref]:
                 off, tilt, height = self._root_offsets(k_ref)
-                if not rel.released:
+                if not rel.released and self._near_glitch[k_ref]:
+                    pass  # the capture itself jumps here: a miss is the capture's, not the world winning
+                elif not rel.released:
                     if self._unsupported():
                         rel.release(k, "the ground under the feet is gone")
                     elif off > rel.thresholds.distance or tilt > rel.thresholds.tilt:

@@ -15,6 +15,9 @@ STANCE_HEIGHT = 0.03   # m: a sole this close to the floor it stands on
 STANCE_SPEED = 0.6     # m/s: ... and moving slower than this over the ground
 FLOOR_WINDOW = 1.0     # s: the rolling window of the lowest sole
 SHARE_SMOOTHING = 0.05  # s: weight moves from foot to foot over about this long
+GRIP_SPEED = 0.05      # m/s: a captured foot slower than this over the ground is planted (full friction)
+SLIDE_SPEED = 0.2      # m/s: ... faster than this it slides (SLIDE_FRICTION)
+SLIDE_FRICTION = 0.15
 
 
 @dataclass(frozen=True)
@@ -25,6 +28,21 @@ class CaptureStance:
     share: np.ndarray    # (K+1, F) share of the body's weight on each foot geom; rows sum to 1 or 0
     sole: np.ndarray     # (K+1, F) lowest z of each foot geom
     floor: np.ndarray    # (K+1,) height of the floor the capture stands on
+    speed: np.ndarray | None = None  # (K+1, F) each foot geom's speed over the ground, m/s
+    xy: np.ndarray | None = None     # (K+1, F, 2) each foot geom's centre on the ground
+
+    def grip(self, friction: float) -> np.ndarray:
+        """(K+1, F) friction per foot geom: full where the captured foot is planted, low where it slides.
+
+        Capture feet skate (turns, pivots on the ball of the foot, marker noise); a double whose feet
+        grip the floor there is held back by friction and leaves the capture. Where the capture itself
+        slides the foot, the double's foot slides too.
+        """
+        if self.speed is None:
+            return np.full(self.sole.shape, friction)
+        slide = min(SLIDE_FRICTION, friction)
+        t = np.clip((self.speed - GRIP_SPEED) / (SLIDE_SPEED - GRIP_SPEED), 0.0, 1.0)
+        return friction + (slide - friction) * t * t * (3.0 - 2.0 * t)
 
     @property
     def floor_height(self) -> float:
@@ -93,7 +111,7 @@ def stance_from_soles(sole: np.ndarray, xy: np.ndarray, com: np.ndarray, dt: flo
     stance = (sole - ground[:, None] < STANCE_HEIGHT) & (speed < STANCE_SPEED)
     floor = _stance_floor(sole, stance, ground)
     share = _shares(stance, xy, com, sides if sides is not None else np.zeros(F, dtype=int), dt)
-    return CaptureStance(stance, share, sole, floor)
+    return CaptureStance(stance, share, sole, floor, speed, xy)
 
 
 def _stance_floor(sole: np.ndarray, stance: np.ndarray, ground: np.ndarray) -> np.ndarray:
