@@ -199,6 +199,9 @@ def remove_result(obj) -> bool:
     return remove_track(obj, TRACK_NAME) or handed_off
 
 
+ROOT_FORCE_PROPERTY = "stunt_double_root_force"  # keyed on the bake: 1 while the root actuator holds, 0 released
+
+
 def write_bake(obj, rig: RigSamples, frames: np.ndarray, channels: list[action_io.Channel],
                blend_in: float, blend_out: float, metadata: dict, held: bool = False):
     """Replace any previous result with a new action on the "Stunt Double" track."""
@@ -236,6 +239,8 @@ def strip_blends(frames: np.ndarray, blend_in: float, blend_out: float) -> tuple
 def clear(obj) -> bool:
     """Remove the bake and, if the bake moved it, put the original action back as active."""
     removed = remove_result(obj)
+    if removed and ROOT_FORCE_PROPERTY in obj.keys():
+        del obj[ROOT_FORCE_PROPERTY]
     capture = find_track(obj, CAPTURE_TRACK_NAME)
     if capture is not None and obj.stunt_double.moved_action and len(capture.strips) == 1:
         action_io.restore_active_action(obj, capture)

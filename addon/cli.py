@@ -40,13 +40,18 @@ _OVERRIDES = {
     "root_settling_time": "root_settling_time",
     "root_strength": "root_strength",
     "recover_frames": "recover_frames",
+    "root_release": "root_release",
+    "release_force": "release_force",
+    "release_distance": "release_distance",
+    "release_tilt": "release_tilt",
+    "settle_time": "settle_time",
 }
 # Everything runner.settings_from_props reads.
 _SETTING_FIELDS = ("body_mass", "joint_stiffness", "joint_damping", "root_stiffness", "root_damping",
                    "use_root_actuator", "joint_strength", "friction", "blend_in", "blend_out",
                    "gain_mode", "settling_time", "root_settling_time", "root_strength", "recover_frames",
                    "part_strength", "part_settling_time", "bone_parts", "impact_scale", "limb_collisions",
-                   "end_target")
+                   "end_target", "root_release", "release_force", "release_distance", "release_tilt", "settle_time")
 GAIN_MODES = ("ADAPTIVE", "MANUAL")
 
 
@@ -108,6 +113,18 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--recover-frames", type=float, metavar="N",
                      help="frames before the end over which the figure is brought back onto the capture "
                           "(0 turns it off)")
+    sim.add_argument("--root-release", choices=("AUTO", "KEYED", "NEVER"),
+                     help="when the root actuator lets go: AUTO when the world wins (default), KEYED as Root "
+                          "Strength is keyed, NEVER")
+    sim.add_argument("--release-force", type=float, metavar="G",
+                     help="AUTO release: a blow harder than this many body weights releases the root (default 0.5)")
+    sim.add_argument("--release-distance", type=float, metavar="M",
+                     help="AUTO release: pushed this many metres off the root's target releases it (default 0.3)")
+    sim.add_argument("--release-tilt", type=float, metavar="DEG",
+                     help="AUTO release: tipped this many degrees off the capture's hips releases it (default 35)")
+    sim.add_argument("--settle-time", type=float, metavar="S",
+                     help="a figure not re-acquired and moving props simulate on past the range to rest, "
+                          "at most this many seconds (default 3)")
     sim.add_argument("--joint-strength", type=float, metavar="X",
                      help="multiplier on all servo gains; 0 makes a limp ragdoll")
     sim.add_argument("--no-root-actuator", dest="use_root_actuator", action="store_false", default=None,

@@ -261,6 +261,42 @@ class StuntDoubleSettings(bpy.types.PropertyGroup):
                     "off leaves balance entirely to the joint servos",
         default=True,
     )
+    root_release: EnumProperty(
+        name="Root Release",
+        description="When the root actuator lets go of the figure",
+        items=(
+            ('AUTO', "Auto", "Release the root when the world wins: a hard blow, the ground gone from under "
+                             "the feet, or pushed too far off the capture; it takes hold again once the figure "
+                             "stands supported, upright and near the capture's path"),
+            ('KEYED', "Keyed", "The root holds as Root Strength says (key it to release it); no automatic release"),
+            ('NEVER', "Never", "The root always holds (the figure is steered onto the capture whatever hits it)"),
+        ),
+        default='AUTO', options=_STATIC,
+    )
+    release_force: FloatProperty(
+        name="Release Impact",
+        description="Auto release: a blow (contact or impulse event) harder than this many body weights "
+                    "releases the root",
+        default=0.5, min=0.0, max=100.0, soft_max=5.0, precision=2, options=_STATIC,
+    )
+    release_distance: FloatProperty(
+        name="Release Distance",
+        description="Auto release: pushed this far off where the root actuator pulls it releases the root",
+        default=0.3, min=0.01, max=100.0, soft_max=2.0, precision=2, subtype='DISTANCE', unit='LENGTH',
+        options=_STATIC,
+    )
+    release_tilt: FloatProperty(
+        name="Release Tilt",
+        description="Auto release: tipped this many degrees off the capture's hips releases the root",
+        default=35.0, min=1.0, max=180.0, precision=1, options=_STATIC,
+    )
+    settle_time: FloatProperty(
+        name="Settle",
+        description="A figure the root could not take hold of again (fallen, blocked) and props still moving "
+                    "simulate on past the range until they rest, for at most this many seconds; the bake "
+                    "then holds",
+        default=3.0, min=0.0, max=60.0, soft_max=10.0, precision=1, options=_STATIC, **_SECONDS,
+    )
     root_stiffness: FloatProperty(
         name="Root Stiffness",
         description="Manual gains: natural frequency of the root actuator in Hz",

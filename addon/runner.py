@@ -46,6 +46,8 @@ def settings_from_props(props) -> SimSettings:
         part_overrides=tuple((b.name, b.part) for b in props.bone_parts if b.part != "AUTO"),
         impact_scale=getattr(props, "impact_scale", 1.0),
         end_target=getattr(props, "end_target", "CAPTURE"),
+        root_release=props.root_release, release_force=props.release_force,
+        release_distance=props.release_distance, release_tilt=props.release_tilt, settle_time=props.settle_time,
     )
 
 
@@ -145,9 +147,6 @@ class SimulationJob:
         return summary
 
 
-ROOT_FORCE_PROPERTY = "stunt_double_root_force"  # keyed on the bake: 1 while the root actuator holds, 0 released
-
-
 def bake_frames(samples: rig.RigSamples, result) -> np.ndarray:
     """The range's frames, plus whole frames of any settling the physics did past its end."""
     extra = int(np.floor(result.settled_steps * result.dt * result.fps + 1e-9))
@@ -158,7 +157,7 @@ def character_channels(samples: rig.RigSamples, run) -> tuple[np.ndarray, list]:
     """(frames, F-curve channels) of a simulated run, for ``bake_character``.
 
     Besides the bones, the root actuator's engagement is keyed as the object's custom property
-    ROOT_FORCE_PROPERTY, so the Graph Editor shows when the invisible hand held the figure.
+    bake.ROOT_FORCE_PROPERTY, so the Graph Editor shows when the invisible hand held the figure.
     """
     frames = bake_frames(samples, run.result)
     heads, rots = run.result.sample(frames)
@@ -167,7 +166,7 @@ def character_channels(samples: rig.RigSamples, run) -> tuple[np.ndarray, list]:
     res = run.result
     if res.root_hold is not None:
         steps = np.clip(np.round((frames - res.frame_start) / res.fps / res.dt).astype(int), 0, len(res.root_hold) - 1)
-        channels.append(action_io.Channel(f'["{ROOT_FORCE_PROPERTY}"]', 0, "Stunt Double", res.root_hold[steps]))
+        channels.append(action_io.Channel(f'["{bake.ROOT_FORCE_PROPERTY}"]', 0, "Stunt Double", res.root_hold[steps]))
     return frames, channels
 
 
@@ -198,8 +197,8 @@ def bake_character(obj, rig_samples, sim, run, s: SimSettings, started: float, e
             "root_bone": rig_samples.skeleton.names[0], "floor_height": float(sim.h.floor_height),
             "root_height_start": run.report.root_height_start, "root_height_end": run.report.root_height_end,
             "settings": _settings_record(s), **hand_of_god(run.result), **(extra_meta or {})}
-    if ROOT_FORCE_PROPERTY not in obj.keys():
-        obj[ROOT_FORCE_PROPERTY] = 1.0
+    if bake.ROOT_FORCE_PROPERTY not in obj.keys():
+        obj[bake.ROOT_FORCE_PROPERTY] = 1.0
     action, _, _ = bake.write_bake(obj, rig_samples, frames, channels, s.blend_in, s.blend_out, meta,
                                    held=run.result.held)
     if handoff is not None:

@@ -108,6 +108,13 @@ def _draw_main(layout, context) -> None:
         sub.prop(props, "root_stiffness", text="Root Stiffness (Hz)")
         sub.prop(props, "root_damping", text="Damping Ratio")
     sub.prop(props, "root_strength", text="Root Strength")
+    sub.prop(props, "root_release", text="Release")
+    release = sub.column(align=True)
+    release.active = props.use_root_actuator and props.root_release == 'AUTO'
+    release.prop(props, "release_force", text="Impact (body weights)")
+    release.prop(props, "release_distance", text="Distance")
+    release.prop(props, "release_tilt", text="Tilt (deg)")
+    sub.prop(props, "settle_time", text="Settle After (s)")
 
     col = layout.column(align=True)
     col.prop(props, "recover_frames", text="Recover (frames)")

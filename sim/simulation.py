@@ -112,6 +112,7 @@ class SimResult:
     root_wrench: np.ndarray | None = None   # (K+1, 6) the root actuator's generalised force
     root_hold: np.ndarray | None = None     # (K+1,) its engagement, 0 released to 1 holding
     support_force: np.ndarray | None = None  # (K+1,) vertical force the floor and props carry, N
+    contacts: np.ndarray | None = None       # (K+1,) contacts with anything but the figure itself
     releases: tuple = ()      # (frame, "release"/"engage", reason)
 
     @property
@@ -206,6 +207,7 @@ class Simulation:
         self.root_wrench = np.zeros((rows, 6))
         self.root_hold = np.ones(rows)
         self.support_force = np.zeros(rows)
+        self.contacts = np.zeros(rows, dtype=np.int32)  # contacts of this figure with anything but itself
         self._mq = np.zeros(self.model.nv)
         self.targets = IntervalTargets.from_reference(reference, humanoid)
         # Reference-model errors (model minus capture), one row per joint, then root linear and angular:
@@ -329,6 +331,7 @@ class Simulation:
         self._jacp = np.zeros((3, self.model.nv))
         self._sole_point = np.zeros(3)
         self._support_now = 0.0
+        self._contacts_now = 0
         self._standing = False
         self._pressing = 0.0  # the steady part of the hardest contact force, N
         self._pressing_rate = reference.dt / PRESSING_TIME
@@ -636,8 +639,11 @@ class Simulation:
             for body, force in self.impulses.get(k, ()):
                 d.xfrc_applied[body, :3] += force
                 self._hit_bodies.append(body)
-            for body, magnitude in self._impulse_blows.get(k, ()):
+            # The limbs give once the blow has gone through them (at full strength they absorb it first:
+            # a hand gone soft under a hard hit would be flung off its arm).
+            for body, magnitude in self._impulse_blows.get(k - IMPULSE_STEPS, ()):
                 self._give(np.where(self._carries[body], 1.0, NEIGHBOUR_GIVE) * (1.0 - YIELD_LIMB), magnitude)
+            for body, magnitude in self._impulse_blows.get(k, ()):
                 if self.release.thresholds.automatic and magnitude > self.release.thresholds.impact_force:
                     self.release.release(k, f"an impulse of {magnitude * IMPULSE_STEPS * self.ref.dt:.0f} N*s")
 
@@ -903,6 +909,7 @@ class Simulation:
         d = self.data
         self._foot_contact[:] = False
         self._support_now = 0.0
+        self._contacts_now = 0
         if not d.ncon:
             return 0.0, 0.0
         contact = d.contact
@@ -910,6 +917,7 @@ class Simulation:
         codes = self._geom_code.take(geoms)
         total = codes[:, 0] + codes[:, 1]
         rows = np.flatnonzero((total == _OWN) | (total == _OWN + _OTHER))
+        self._contacts_now = len(rows)
         if not len(rows):
             return 0.0, 0.0
         # Elliptic cones keep each contact's normal force in its first constraint row (none: -1).
@@ -1033,7 +1041,9 @@ class Simulation:
     def _after_step(self, k: int) -> None:
         """Advance the reference model over the interval just simulated."""
         self._update_release(k)
-        self.support_force[min(k + 1, len(self.support_force) - 1)] = self._support_now
+        row = min(self.k + 1, len(self.support_force) - 1)
+        self.support_force[row] = self._support_now
+        self.contacts[row] = self._contacts_now
         if self._recover_from is not None:
             return
         if not self._model_zero:
@@ -1246,7 +1256,7 @@ class Simulation:
                          body_pos=self.body_pos[:n], body_quat=self.body_quat[:n],
                          wall_time=self.wall_time, mj_steps=self.mj_steps, range_steps=self.ref.steps,
                          held=self.held, root_wrench=self.root_wrench[:n], root_hold=self.root_hold[:n],
-                         support_force=self.support_force[:n],
+                         support_force=self.support_force[:n], contacts=self.contacts[:n],
                          releases=tuple((float(self.ref.frame_of_step(k)), what, why)
                                         for k, what, why in self.release.events))
 

@@ -216,6 +216,9 @@ def test_keyed_limp_window_sags_and_recovers(ext, rig, keys):
     import bpy
 
     props = rig.stunt_double
+    # The animator keys the hit reaction: the root holds as keyed (Auto would let a figure that folded
+    # to the floor stay there).
+    props.root_release = 'KEYED'
     for frame, value, _ in keys:
         props.joint_strength = value
         assert rig.keyframe_insert("stunt_double.joint_strength", frame=frame)

@@ -129,23 +129,30 @@ def _lowest_point(model, data, g) -> float:
 
 
 @pytest.mark.parametrize("motion", ["walk", "jump"])
-def test_floor_at_lowest_foot_point(motion, walk_sim):
+def test_floor_where_the_captured_feet_stand(motion, walk_sim):
+    """The floor lies at the captured stance soles (not at the lowest point a foot ever reaches, which leaves
+    standing feet hovering), and alone on it the floor follows the stance height step by step."""
     s = walk_sim if motion == "walk" else prepare(clip_capture(motion, "unity"))
     m, d = s.model, s.data
     foot_bones = {int(s.h.body_ids[i]) for i, p in enumerate(s.h.parts) if p.segment in ("foot", "toe")}
     assert len(foot_bones) == 4
     foot_geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] in foot_bones]
     assert sorted(foot_geoms) == sorted(s.h.foot_geoms.tolist())
-    lowest = np.inf
+    soles = np.empty((s.ref.steps + 1, len(s.h.foot_geoms)))
     for k in range(s.ref.steps + 1):
         set_reference_pose(s, k)
-        lowest = min(lowest, min(_lowest_point(m, d, g) for g in foot_geoms))
-    assert abs(s.h.floor_height - lowest) < 1e-3
-    assert m.geom_pos[s.h.floor_geom][2] == pytest.approx(s.h.floor_height, abs=1e-12)
+        soles[k] = [_lowest_point(m, d, int(g)) for g in s.h.foot_geoms]
+    stance = s.stance.stance
+    assert stance.any(axis=1).mean() > 0.5 if motion == "walk" else stance.any()
+    standing = soles[stance] - s.floor_heights[np.nonzero(stance)[0]]
+    print(f"{motion}: stance on {stance.any(axis=1).mean() * 100:.0f} % of steps; stance soles "
+          f"{np.median(standing) * 1000:.1f} mm (median) off the floor, lowest sole "
+          f"{(soles.min() - s.h.floor_height) * 1000:.1f} mm")
+    assert np.abs(np.median(standing)) < 0.005
+    assert np.percentile(np.abs(standing), 90) < 0.02
+    assert s.h.floor_mocap >= 0  # alone: the floor is a mocap body that follows the stance height
     # The synth feet stand on BVH y = 0; the model's soles may reach a little lower but not much.
     assert abs(s.h.floor_height) < 0.03
-    # No foot geometry is below the floor at any reference step (by construction), and some touch it.
-    assert lowest >= s.h.floor_height - 1e-3
 
 
 def test_mjcf_round_trip(walk_sim, tmp_path):
@@ -170,7 +177,7 @@ def test_model_structure(walk_sim):
     assert m.jnt_type[0] == mujoco.mjtJoint.mjJNT_FREE
     assert np.all(m.jnt_type[h.joint_ids] == mujoco.mjtJoint.mjJNT_BALL)
     assert m.nq == 7 + 4 * (n - 1) and m.nv == 6 + 3 * (n - 1)
-    assert m.nu == 6 and m.nmocap == 1
+    assert m.nu == 6 and m.nmocap == 2  # the root's target and the floor that follows the stance
     assert m.opt.timestep == pytest.approx(s.settings.control_dt / s.settings.substeps)
     # Bodies follow the skeleton's tree.
     for i in range(1, n):

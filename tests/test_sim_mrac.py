@@ -133,11 +133,13 @@ def test_limp_then_recover():
     mid = (cap.frame_start + cap.frame_end) / 2
     joint = np.where((frames >= mid - 10) & (frames < mid + 10), 0.0, 1.0)  # 20 frames limp
     schedule = StrengthSchedule(joint=joint, root=np.ones(K + 1), parts=np.ones((K + 1, 6)))
-    run = pipeline.simulate(*cap.args(), sim.SimSettings(), schedule=schedule)
-    err = np.linalg.norm(run.result.body_pos - run.reference.heads, axis=2).mean(axis=1)
+    # Keyed: the root holds as the schedule says (Auto lets a figure that sagged this far fall).
+    run = pipeline.simulate(*cap.args(), sim.SimSettings(root_release="KEYED"), schedule=schedule)
+    body_pos = run.result.body_pos[: K + 1]
+    err = np.linalg.norm(body_pos - run.reference.heads, axis=2).mean(axis=1)
     limp = (frames >= mid - 10) & (frames < mid + 10)
     last10 = frames > cap.frame_end - 10
-    sag = run.reference.heads[:, 0, 2] - run.result.body_pos[:, 0, 2]
+    sag = run.reference.heads[:, 0, 2] - body_pos[:, 0, 2]
     print(f"limp 20 frames: pose error {err[~limp & (frames < mid - 10)].mean() * 1000:.1f} mm before, "
           f"peak {err.max() * 1000:.0f} mm, root sags {sag.max() * 1000:.0f} mm, "
           f"last 10 frames {err[last10].mean() * 1000:.1f} mm")
