@@ -1,13 +1,19 @@
 """Rendered preview: a Workbench contact sheet of the capture against the simulation.
 
 ``render_contact_sheet`` renders N evenly spaced frames of the baked range.
-Each cell shows, side by side from an orthographic side camera that follows
-the figure, the capture (left, blue: a temporary copy of the armature with the
-Stunt Double track muted) and the simulation (right, orange: the armature
-itself), both dressed in a temporary stick-figure mesh skinned to the bones.
-Because the camera is orthographic and the copy is shifted by exactly half the
-frame width, the two halves of a cell line up pixel for pixel: wherever the
-simulation leaves the capture, their silhouettes differ.
+Each cell shows, side by side, the capture (left, blue: a temporary copy of
+the armature with the Stunt Double track muted) and the simulation (right,
+orange: the armature itself), both dressed in a temporary stick-figure mesh
+skinned to the bones, with the colliders and props around them (Static teal,
+Dynamic green, Kinematic magenta, translucent) at their played pose and the
+other baked figures of the scene (a kick's receiver, paler). One fixed
+orthographic camera frames the whole action, every figure and the props
+around them at every cell, and looks across its main direction (from the side
+of a walk). Because the camera is orthographic and the capture's copies are
+shifted by exactly half the frame width, the two halves of a cell line up
+pixel for pixel: wherever the simulation leaves the capture, their
+silhouettes differ. A static container root bone (a BVH ``joint_Root``) is
+not drawn.
 
 Everything happens in a temporary scene that is deleted afterwards, so the
 user's scene, its settings and its data are left as they were. Works headless
@@ -28,6 +34,7 @@ import numpy as np
 
 from ..sim.errors import StuntDoubleError
 from . import bake
+from .next_motion import TRACK_NAME as NEXT_TRACK_NAME
 
 CAPTURE_COLOR = (0.35, 0.55, 0.95, 1.0)
 SIM_COLOR = (1.0, 0.45, 0.1, 1.0)
@@ -36,6 +43,17 @@ BACKGROUND = (0.13, 0.13, 0.14)
 FLOOR = (0.42, 0.42, 0.44)
 DIVIDER = (0.3, 0.3, 0.32)
 LABEL_BAND = 0.12  # top fraction of a cell that holds the labels
+OTHER_CAPTURE_COLOR = (0.62, 0.68, 0.85, 1.0)  # the scene's other baked figures
+OTHER_SIM_COLOR = (0.85, 0.68, 0.5, 1.0)
+PROP_COLORS = {  # colliders by role; translucent, so a figure behind one still shows
+    'STATIC': (0.2, 0.7, 0.6, 0.7),
+    'DYNAMIC': (0.55, 0.85, 0.15, 0.8),
+    'KINEMATIC': (0.85, 0.25, 0.8, 0.65),
+}
+MIN_TRAVEL = 0.3     # m of root travel along its main direction before the camera looks across it
+PATH_SAMPLES = 24    # frames of the range sampled for the root's path
+PROP_REACH = 1.5     # props within this many figure heights of the figures are framed whole,
+PROP_MARGIN = 0.5    # others up to this many figure heights beyond the figures
 
 
 @dataclass
@@ -47,7 +65,27 @@ class PreviewResult:
     cell_size: tuple
     columns: int
     # Alpha of every rendered cell, (N, H, W), top row first; the labels live in the top LABEL_BAND.
+    # Figures and props alike (props are translucent: alpha below 1).
     alpha: np.ndarray = field(repr=False, default=None)
+    right: np.ndarray = None            # world direction of the cell's +x (the action's main direction)
+    view_direction: np.ndarray = None   # world direction the camera looks along (horizontal, across `right`)
+    camera_matrix: np.ndarray = None    # (4, 4) camera world matrix, the same in every cell
+    half_width: float = 0.0             # metres the capture's half is shifted by (the width of a half)
+    figures: list = field(default_factory=list)       # armatures drawn, the previewed one first
+    drawn_bones: dict = field(default_factory=dict)   # armature name -> bones drawn
+    props: dict = field(default_factory=dict)         # collider name -> role
+
+    def project(self, points, half: str = "simulation") -> np.ndarray:
+        """Pixel (column, row) in a cell, row 0 at the top, of world ``points`` (N, 3) as drawn in
+        the ``"simulation"`` (right) or the ``"capture"`` (left) half."""
+        p = np.atleast_2d(np.asarray(points, dtype=float))
+        if half == "capture":
+            p = p - self.half_width * self.right
+        m = self.camera_matrix
+        local = (p - m[:3, 3]) @ m[:3, :3]
+        w, h = self.cell_size
+        scale = w / (2.0 * self.half_width)  # pixels per metre: the frame is two halves wide
+        return np.column_stack([w / 2.0 + local[:, 0] * scale, h / 2.0 - local[:, 1] * scale])
 
     def halves(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         """(capture, simulation) silhouettes of cell ``i`` below the label band, boolean (H', W/2)."""
@@ -108,10 +146,12 @@ def baked_range(obj) -> tuple[int, int]:
 
 # Stick-figure mesh ---------------------------------------------------------------------------------
 
-def _figure_mesh(obj, name: str):
-    """A tapered box per deform bone in armature space, one vertex group per bone."""
+def _figure_mesh(obj, name: str, bone_names=None):
+    """A tapered box per deform bone (of ``bone_names``, default all) in armature space, one vertex
+    group per bone."""
     arm = obj.data
-    bones = [b for b in arm.bones if b.use_deform and b.length > 1e-6] or [b for b in arm.bones if b.length > 1e-6]
+    pool = [arm.bones[n] for n in bone_names] if bone_names is not None else list(arm.bones)
+    bones = [b for b in pool if b.use_deform and b.length > 1e-6] or [b for b in pool if b.length > 1e-6]
     if not bones:
         raise StuntDoubleError(f"'{obj.name}' has no bones to draw")
     scale = float(np.cbrt(abs(np.linalg.det(np.array(obj.matrix_world)[:3, :3])))) or 1.0
@@ -204,24 +244,127 @@ def _read_pixels(path: str, w: int, h: int) -> np.ndarray:
 
 # The render ---------------------------------------------------------------------------------------
 
-def _root_bone(obj) -> str:
+def _meta(obj):
     track = bake.find_track(obj)
-    meta = track.strips[0].action.get("stunt_double") if track is not None and track.strips[0].action else None
-    if meta is not None and meta.get("root_bone") in obj.pose.bones:
-        return meta["root_bone"]
-    roots = [pb for pb in obj.pose.bones if pb.parent is None]
-    return (roots[0] if roots else obj.pose.bones[0]).name
+    action = track.strips[0].action if track is not None and len(track.strips) else None
+    return action.get("stunt_double") if action is not None else None
 
 
-def _world_points(obj) -> np.ndarray:
-    """World heads and tails of every pose bone of an (evaluated) armature, (2 nb, 3)."""
-    n = len(obj.pose.bones)
-    h, t = np.empty(n * 3), np.empty(n * 3)
-    obj.pose.bones.foreach_get("head", h)
-    obj.pose.bones.foreach_get("tail", t)
-    m = np.array(obj.matrix_world)
-    pts = np.concatenate([h.reshape(-1, 3), t.reshape(-1, 3)])
-    return pts @ m[:3, :3].T + m[:3, 3]
+def figure_bones(obj, pose: np.ndarray | None = None) -> list[str]:
+    """The bones the contact sheet draws for ``obj``: the simulated root and everything under it.
+
+    The bake records its root bone (``root_bone``: the figure's pelvis, below a
+    static container root such as a BVH ``joint_Root``, which the simulation
+    skips, see ``rig._simulated_bones``). Without that record, a parentless
+    bone with a single child whose pose never changes over ``pose`` (F, nb, 4, 4,
+    in ``obj.pose.bones`` order) is skipped the same way.
+    """
+    bones = obj.data.bones
+    meta = _meta(obj)
+    recorded = meta.get("root_bone") if meta is not None else None
+    if isinstance(recorded, str) and recorded in bones:
+        root = bones[recorded]
+    else:
+        roots = [b for b in bones if b.parent is None]
+        if not roots:
+            return []
+        root = max(roots, key=lambda b: len(b.children_recursive))
+        index = {pb.name: i for i, pb in enumerate(obj.pose.bones)}
+        while pose is not None and len(root.children) == 1 and len(pose) > 1:
+            if np.ptp(pose[:, index[root.name], :3, :], axis=0).max() >= 1e-5:
+                break
+            root = root.children[0]
+    return [root.name] + [b.name for b in root.children_recursive]
+
+
+def _scene_figures(scene, obj) -> list:
+    """``obj`` first, then every other armature of ``scene`` that carries a Stunt Double result."""
+    others = [o for o in scene.objects if o is not obj and o.type == 'ARMATURE' and bake.find_track(o) is not None
+              and len(bake.find_track(o).strips)]
+    return [obj] + sorted(others, key=lambda o: o.name)
+
+
+def _scene_props(scene) -> list:
+    """Mesh colliders of ``scene`` (Static, Dynamic and Kinematic roles), by name."""
+    out = []
+    for o in scene.objects:
+        props = getattr(o, "stunt_double_collider", None)
+        if o.type == 'MESH' and props is not None and props.role in PROP_COLORS:
+            out.append(o)
+    return sorted(out, key=lambda o: o.name)
+
+
+def _mute_result(obj) -> None:
+    """Mute the Stunt Double tracks of a temporary copy: the copy then plays the capture."""
+    ad = obj.animation_data
+    if ad is None:
+        return
+    for track in ad.nla_tracks:
+        if track.name in (bake.TRACK_NAME, NEXT_TRACK_NAME):
+            track.mute = True
+
+
+def _pose_matrices(ob, count: int, buf: np.ndarray) -> np.ndarray:
+    ob.pose.bones.foreach_get("matrix", buf)
+    return buf.reshape(count, 4, 4).transpose(0, 2, 1).copy()
+
+
+def _bone_points(world: np.ndarray, pose: np.ndarray, lengths: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """World heads and tails of bones ``idx``, (2 n, 3), from armature-space pose matrices."""
+    heads = pose[idx, :3, 3]
+    tails = heads + pose[idx, :3, 1] * lengths[idx, None]
+    pts = np.concatenate([heads, tails])
+    return pts @ world[:3, :3].T + world[:3, 3]
+
+
+def _corners(ob) -> np.ndarray:
+    """World corners of an object's (evaluated) bounding box, (8, 3)."""
+    box = np.array([tuple(c) for c in ob.bound_box], dtype=float)
+    m = np.array(ob.matrix_world)
+    return box @ m[:3, :3].T + m[:3, 3]
+
+
+def principal_direction(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Unit horizontal direction of largest spread of ``points`` (N, 3) and the spread along it (m).
+
+    The direction is signed along the net travel (last point minus first).
+    """
+    xy = np.asarray(points, dtype=float)[:, :2]
+    if len(xy) < 2:
+        return np.array([1.0, 0.0, 0.0]), 0.0
+    c = xy - xy.mean(axis=0)
+    vals, vecs = np.linalg.eigh(c.T @ c)
+    v = vecs[:, int(np.argmax(vals))]
+    along = c @ v
+    if (xy[-1] - xy[0]) @ v < 0:
+        v = -v
+    return np.array([v[0], v[1], 0.0]), float(np.ptp(along))
+
+
+def _view_axes(root_path: np.ndarray, figure_pts: np.ndarray, moving_pts: np.ndarray,
+               others: list[np.ndarray]) -> np.ndarray:
+    """``right``: the principal horizontal direction of the action, which the camera looks across.
+
+    The figure's root travel when it travels (a walk is seen from its side);
+    otherwise the line to the nearest other figure (a kicker and its
+    receiver side by side); otherwise the main direction of the limbs' motion
+    about their mean (a kick, a punch).
+    """
+    right, spread = principal_direction(root_path)
+    if spread >= MIN_TRAVEL:
+        return right
+    if others:
+        centre = root_path.mean(axis=0)
+        nearest = min(others, key=lambda o: np.linalg.norm((o.mean(axis=0) - centre)[:2]))
+        line = nearest.mean(axis=0) - centre
+        line[2] = 0.0
+        if np.linalg.norm(line) > 0.2:
+            return line / np.linalg.norm(line)
+    if len(moving_pts):
+        right, spread = principal_direction(moving_pts)
+        if spread > 1e-3:
+            return right
+    return np.array([1.0, 0.0, 0.0])
 
 
 def render_contact_sheet(scene, obj, filepath: str, frames: int = 8, resolution: tuple = (1280, 720),
@@ -230,6 +373,14 @@ def render_contact_sheet(scene, obj, filepath: str, frames: int = 8, resolution:
 
     ``resolution`` is the size of each rendered frame; the sheet tiles them
     ``columns`` wide. ``frame_range`` defaults to the baked range.
+
+    Every cell is seen by one fixed orthographic camera that frames the whole
+    action (every figure, capture and simulation, at every cell's frame, and
+    the props around them) and looks across its main direction (see
+    ``_view_axes``). Besides ``obj`` it draws the other armatures with a
+    Stunt Double result (a kick's receiver) and every mesh collider at its
+    played pose: in the capture half with the Stunt Double tracks muted, in the
+    simulation half as baked.
     """
     started = time.perf_counter()
     if obj is None or obj.type != 'ARMATURE':
@@ -249,72 +400,146 @@ def render_contact_sheet(scene, obj, filepath: str, frames: int = 8, resolution:
 
     user_frame = scene.frame_current, scene.frame_subframe
     had_render_result = "Render Result" in bpy.data.images
+    figures = _scene_figures(scene, obj)
+    prop_sources = _scene_props(scene)
     tmp = bpy.data.scenes.new("Stunt Double Preview")
     created = []  # (collection, datablock) to remove, in order
     tmpdir = tempfile.TemporaryDirectory(prefix="stunt_double_preview_")
+
+    def temp_object(name, data=None, source=None):
+        ob = source.copy() if source is not None else bpy.data.objects.new(name, data)
+        created.append((bpy.data.objects, ob))
+        ob.name = name
+        tmp.collection.objects.link(ob)
+        return ob
+
     try:
         tmp.render.fps, tmp.render.fps_base = scene.render.fps, scene.render.fps_base
         tmp.frame_start, tmp.frame_end = scene.frame_start, scene.frame_end
-        tmp.collection.objects.link(obj)
 
-        # The capture: a copy of the armature with the bake muted, parented to an offset empty.
-        offset = bpy.data.objects.new("SD Preview Offset", None)
-        created.append((bpy.data.objects, offset))
-        tmp.collection.objects.link(offset)
-        copy = obj.copy()
-        created.append((bpy.data.objects, copy))
-        copy.name = "SD Preview Capture"
-        tmp.collection.objects.link(copy)
-        parent_world = obj.parent.matrix_world @ obj.matrix_parent_inverse if obj.parent is not None else None
-        copy.parent = offset
-        copy.matrix_parent_inverse.identity()
-        if parent_world is not None:
-            copy.matrix_parent_inverse = parent_world
-        copy_track = bake.find_track(copy)
-        if copy_track is not None:
-            copy_track.mute = True
+        # The capture: a copy of each armature with the bake muted, parented to an offset empty.
+        offset = temp_object("SD Preview Offset")
+        pairs = []  # (simulated armature, its capture copy)
+        for k, fig in enumerate(figures):
+            tmp.collection.objects.link(fig)
+            copy = temp_object(f"SD Preview Capture {k}", source=fig)
+            parent_world = fig.parent.matrix_world @ fig.matrix_parent_inverse if fig.parent is not None else None
+            copy.parent = offset
+            copy.matrix_parent_inverse.identity()
+            if parent_world is not None:
+                copy.matrix_parent_inverse = parent_world
+            _mute_result(copy)
+            pairs.append((fig, copy))
 
-        mesh, groups = _figure_mesh(obj, "SD Preview Figure")
-        created.append((bpy.data.meshes, mesh))
-        sim_fig = _skinned(tmp, mesh, groups, obj, "SD Preview Simulation", SIM_COLOR)
-        created.append((bpy.data.objects, sim_fig))
-        cap_fig = _skinned(tmp, mesh, groups, copy, "SD Preview Capture Figure", CAPTURE_COLOR)
-        created.append((bpy.data.objects, cap_fig))
+        # The props: evaluated (hidden) copies that play the bake or, muted, the capture's world, and
+        # plain drawn copies placed at their poses in each cell.
+        props = []  # (role, played copy, capture copy, drawn in the simulation half, drawn in the capture half)
+        for k, src in enumerate(prop_sources):
+            role = src.stunt_double_collider.role
+            played = temp_object(f"SD Preview Prop {k}", source=src)
+            captured = temp_object(f"SD Preview Prop Capture {k}", source=src)
+            _mute_result(captured)
+            drawn = []
+            for half in ("Simulation", "Capture"):
+                ob = temp_object(f"SD Preview Prop {half} {k}", source=src)
+                ob.animation_data_clear()
+                ob.constraints.clear()
+                ob.parent = None
+                ob.color = PROP_COLORS[role]
+                drawn.append(ob)
+            for ob in (played, captured):
+                ob.hide_render = True
+            props.append((role, played, captured, drawn[0], drawn[1]))
 
-        # Pass 1: where the figure is at every cell frame (capture root; both figures' extents).
-        root = _root_bone(obj)
-        root_c, pts_c, pts_s = [], [], []
-        for f in cells:
+        # Pass 1: the pose of everything at every cell frame, and the root's path over the whole range.
+        samples = sorted(set(cells) | set(preview_frames(start, end, PATH_SAMPLES)))
+        counts = [len(fig.pose.bones) for fig in figures]
+        bufs = [np.empty(n * 16) for n in counts]
+        lengths = [np.array([fig.data.bones[pb.name].length for pb in fig.pose.bones]) for fig in figures]
+        pose_s = [[] for _ in figures]   # per figure, per cell: (matrix_world, pose matrices) simulated
+        pose_c = [[] for _ in figures]   # ... and captured
+        prop_m = [[] for _ in props]     # per prop, per cell: (played, captured) world matrices
+        prop_pts = []                    # world corners of every drawn prop at every cell
+        path_world, path_pose = [], []
+        for f in samples:
             tmp.frame_set(f)
             depsgraph = _depsgraph(tmp)
-            copy_eval, obj_eval = copy.evaluated_get(depsgraph), obj.evaluated_get(depsgraph)
-            pts_c.append(_world_points(copy_eval))
-            pts_s.append(_world_points(obj_eval))
-            m = np.array(copy_eval.matrix_world)
-            root_c.append(m[:3, :3] @ np.array(copy_eval.pose.bones[root].head) + m[:3, 3])
-        root_c = np.array(root_c)
-        travel = root_c[-1] - root_c[0]
-        travel[2] = 0.0
-        right = travel / np.linalg.norm(travel) if np.linalg.norm(travel) > 0.2 else np.array([1.0, 0.0, 0.0])
+            sim_eval = obj.evaluated_get(depsgraph)
+            m = np.array(sim_eval.matrix_world)
+            path_world.append(m)
+            path_pose.append(_pose_matrices(sim_eval, counts[0], bufs[0]))
+            if f not in cells:
+                continue
+            for k, (fig, copy) in enumerate(pairs):
+                for ob, out in ((fig, pose_s[k]), (copy, pose_c[k])):
+                    ev = ob.evaluated_get(depsgraph)
+                    out.append((np.array(ev.matrix_world), _pose_matrices(ev, counts[k], bufs[k])))
+            for k, (_, played, captured, _, _) in enumerate(props):
+                pe, ce = played.evaluated_get(depsgraph), captured.evaluated_get(depsgraph)
+                prop_m[k].append((np.array(pe.matrix_world), np.array(ce.matrix_world)))
+                prop_pts.append(_corners(pe))
+                prop_pts.append(_corners(ce))
+        # What to draw of each figure (no static container root), and where it is.
+        drawn_bones, idx = [], []
+        for k, fig in enumerate(figures):
+            names = figure_bones(fig, np.array(path_pose) if k == 0 else np.array([p for _, p in pose_s[k]]))
+            drawn_bones.append(names)
+            idx.append(np.array([fig.pose.bones.find(n) for n in names if fig.data.bones[n].length > 1e-6]))
+        root_index = obj.pose.bones.find(drawn_bones[0][0])
+        root_path = np.array([m[:3, :3] @ p[root_index, :3, 3] + m[:3, 3] for m, p in zip(path_world, path_pose)])
+        fig_pts = [[_bone_points(wm, p, lengths[k], idx[k]) for wm, p in pose_s[k] + pose_c[k]]
+                   for k in range(len(figures))]
+        all_fig = np.concatenate([np.concatenate(p) for p in fig_pts])
+        # The limbs' motion about their mean, over the range (for a figure that does not travel).
+        moving = np.array([_bone_points(np.eye(4), p, lengths[0], idx[0]) for p in path_pose])
+        moving = (moving - moving.mean(axis=0)).reshape(-1, 3)
+        other_paths = [np.concatenate(p) for p in fig_pts[1:]]
+        right = _view_axes(root_path, all_fig, moving, other_paths)
         up = np.array([0.0, 0.0, 1.0])
         back = np.cross(right, up)  # the camera's +Z: it looks along -back
-        along_c = [(p - r) @ right for p, r in zip(pts_c, root_c)]
-        along_s = [(p - r) @ right for p, r in zip(pts_s, root_c)]
-        half_extent = max(float(np.max(np.abs(np.concatenate(along_c + along_s)))), 0.2)
-        half_extent = min(half_extent, 3.0 * max(float(np.max(np.abs(np.concatenate(along_c)))), 0.2))
-        zs = np.concatenate([p[:, 2] for p in pts_c + pts_s])
+        # Props between the camera and the figures would hide them: look from the figures' side.
+        lo, hi = float(np.min(all_fig @ right)), float(np.max(all_fig @ right))
+        if prop_pts:
+            corners = np.array(prop_pts).reshape(-1, 8, 3)
+            centres = corners.mean(axis=1)
+            near = (np.max(corners @ right, axis=1) > lo) & (np.min(corners @ right, axis=1) < hi)
+            if near.any():
+                fig_depth = float(np.median(all_fig @ back))
+                in_front = np.count_nonzero(np.min(corners[near] @ back, axis=1) > fig_depth)
+                behind = np.count_nonzero(np.max(corners[near] @ back, axis=1) < fig_depth)
+                if in_front > behind:
+                    right, back = -right, -back
+                    lo, hi = -hi, -lo
+
+        # The window: every figure at every cell, and the props as far as they reach around them.
+        zs = all_fig[:, 2]
         zmin, zmax = float(np.min(zs)), float(np.max(zs))
         floor = bake_floor(obj, zmin)
         zmin = min(zmin, floor)
+        fig_height = max(zmax - zmin, 0.5)
+        if prop_pts:
+            # A prop near the figures is framed whole; a large or distant one (a car still 20 m away,
+            # terrain) only as far as PROP_MARGIN figure heights around them.
+            boxes = np.array(prop_pts)
+            along, up_ = boxes @ right, boxes[..., 2]
+            reach, margin = PROP_REACH * fig_height, PROP_MARGIN * fig_height
+            whole = (along.min(axis=1) >= lo - reach) & (along.max(axis=1) <= hi + reach)
+            clipped = np.where(whole[:, None], along, np.clip(along, lo - margin, hi + margin))
+            lo, hi = min(lo, float(clipped.min())), max(hi, float(clipped.max()))
+            zmax = max(zmax, float(np.clip(up_, zmin, zmax + margin).max()))
         aspect = h / w
         # Each half is d wide and the frame is 2 d * aspect high; leave room for the labels.
-        d = max(2.0 * half_extent / 0.85, (zmax - zmin) / (2.0 * aspect * (1.0 - LABEL_BAND) * 0.88))
+        d = max((hi - lo) / 0.9, 0.4, (zmax - zmin) / (2.0 * aspect * (1.0 - LABEL_BAND) * 0.9))
         frame_h = 2.0 * d * aspect
-        zc = zmin - 0.06 * frame_h + frame_h / 2.0  # a little floor below the feet
+        zc = zmin - 0.04 * frame_h + frame_h / 2.0  # a little floor below the feet
+        mid = (lo + hi) / 2.0
 
         offset.location = tuple(-d * right)
-        depth = float(max(np.max(np.abs((p - rc) @ back)) for p, rc in zip(pts_c + pts_s, list(root_c) * 2)))
-        depth += 10.0 + 4.0 * d
+        everything = np.concatenate([all_fig] + ([np.array(prop_pts).reshape(-1, 3)] if prop_pts else []))
+        depth_mid = float(np.median(all_fig @ back))
+        depth = float(np.max(np.abs(everything @ back - depth_mid))) + 10.0 + 4.0 * d
+        # The camera: centred half a frame left of the window's middle, so the window fills the right half.
+        centre = right * (mid - d / 2.0) + back * depth_mid + up * zc
 
         cam_data = bpy.data.cameras.new("SD Preview Camera")
         created.append((bpy.data.cameras, cam_data))
@@ -323,19 +548,29 @@ def render_contact_sheet(scene, obj, filepath: str, frames: int = 8, resolution:
         cam_data.sensor_fit = 'HORIZONTAL'
         cam_data.clip_start = 0.01
         cam_data.clip_end = depth * 2.0 + 10.0
-        cam = bpy.data.objects.new("SD Preview Camera", cam_data)
-        created.append((bpy.data.objects, cam))
-        tmp.collection.objects.link(cam)
+        cam = temp_object("SD Preview Camera", cam_data)
         tmp.camera = cam
         rot = np.column_stack([right, up, back])
+        cam_matrix = _matrix(rot, centre + back * depth)
+        cam.matrix_world = cam_matrix
+
+        # The figures, skinned to the armatures.
+        colors = [(SIM_COLOR, CAPTURE_COLOR)] + [(OTHER_SIM_COLOR, OTHER_CAPTURE_COLOR)] * (len(figures) - 1)
+        for k, ((fig, copy), names, (cs, cc)) in enumerate(zip(pairs, drawn_bones, colors)):
+            mesh, groups = _figure_mesh(fig, f"SD Preview Figure {k}", names)
+            created.append((bpy.data.meshes, mesh))
+            created.append((bpy.data.objects, _skinned(tmp, mesh, groups, fig, f"SD Preview Simulation {k}", cs)))
+            created.append((bpy.data.objects, _skinned(tmp, mesh, groups, copy, f"SD Preview Capture Figure {k}",
+                                                        cc)))
 
         label_size = 0.045 * frame_h
         label_c = _text(tmp, "SD Preview Label Capture", label_size)
         label_s = _text(tmp, "SD Preview Label Simulation", label_size)
         created += [(bpy.data.objects, label_c), (bpy.data.curves, label_c.data),
                     (bpy.data.objects, label_s), (bpy.data.curves, label_s.data)]
-        for ob in (label_c, label_s):
-            ob.matrix_world = _matrix(rot, np.zeros(3))
+        top = frame_h / 2.0 - LABEL_BAND * frame_h / 2.0
+        label_c.matrix_world = _matrix(rot, centre - right * (d / 2.0) + up * top + back * (depth * 0.5))
+        label_s.matrix_world = _matrix(rot, centre + right * (d / 2.0) + up * top + back * (depth * 0.5))
 
         r = tmp.render
         r.engine = 'BLENDER_WORKBENCH'
@@ -357,19 +592,16 @@ def render_contact_sheet(scene, obj, filepath: str, frames: int = 8, resolution:
         tmp.view_settings.view_transform = 'Standard'
         tmp.view_settings.look = 'None'
 
+        shift = _matrix(np.eye(3), -d * right)
         alpha = np.empty((len(cells), h, w), dtype=np.float32)
         rgb_cells = np.empty((len(cells), h, w, 3), dtype=np.float32)
         t_render = time.perf_counter()
-        for i, (f, rc) in enumerate(zip(cells, root_c)):
+        for i, f in enumerate(cells):
             tmp.frame_set(f)
-            centre = rc.copy()
-            centre -= (rc @ right) * right  # keep the capture root's position along `right` only
-            centre += (rc @ right - d / 2.0) * right
-            centre[2] = zc
-            cam.matrix_world = _matrix(rot, centre + back * depth)
-            top = zc + frame_h / 2.0 - LABEL_BAND * frame_h / 2.0
-            label_c.location = tuple(centre - right * (d / 2.0) + up * (top - zc) + back * (depth * 0.5))
-            label_s.location = tuple(centre + right * (d / 2.0) + up * (top - zc) + back * (depth * 0.5))
+            for k, (_, _, _, drawn_s, drawn_c) in enumerate(props):
+                played_m, captured_m = prop_m[k][i]
+                drawn_s.matrix_world = _matrix(played_m[:3, :3], played_m[:3, 3])
+                drawn_c.matrix_world = shift @ _matrix(captured_m[:3, :3], captured_m[:3, 3])
             label_c.data.body = f"Capture  {f}"
             label_s.data.body = f"Stunt Double  {f}"
             r.filepath = os.path.join(tmpdir.name, f"cell_{i:03d}")
@@ -420,7 +652,11 @@ def render_contact_sheet(scene, obj, filepath: str, frames: int = 8, resolution:
         scene.frame_set(user_frame[0], subframe=user_frame[1])
     seconds = time.perf_counter() - started
     result = PreviewResult(filepath=filepath, frames=cells, seconds=seconds, render_seconds=render_seconds,
-                           cell_size=(w, h), columns=columns, alpha=alpha)
+                           cell_size=(w, h), columns=columns, alpha=alpha, right=right, view_direction=-back,
+                           camera_matrix=np.array(cam_matrix), half_width=d,
+                           figures=[f.name for f in figures], drawn_bones=dict(zip((f.name for f in figures),
+                                                                                   drawn_bones)),
+                           props={o.name: o.stunt_double_collider.role for o in prop_sources})
     if report is not None:
         report(f"Stunt Double: preview of {len(cells)} frames at {w}x{h} written to {filepath} in {seconds:.2f} s "
                f"(rendering {render_seconds:.2f} s)")

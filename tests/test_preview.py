@@ -3,12 +3,18 @@
 The contact sheet's cells show the capture (left half) and the simulation
 (right half) through an orthographic camera with the capture copy shifted by
 exactly half the frame, so their silhouettes can be compared pixel for pixel.
+The camera frames the whole action, looks across its main direction and shows
+the colliders (issue 10, item 7). Some tests hand-make the "Stunt Double"
+result (a track with a known action and the bake's metadata) so that what the
+sheet must show does not depend on the physics.
 """
 from __future__ import annotations
 
 import importlib
+import math
 import struct
 import time
+import zlib
 
 import bpy
 import numpy as np
@@ -91,7 +97,8 @@ def test_contact_sheet_halves_match_without_a_shove_and_leaves_the_scene_alone(a
     print("calm mismatch per cell:", " ".join(f"{m:.3f}" for m in mismatch))
     for i in range(8):
         cap, sim = result.halves(i)
-        assert cap.sum() > 2000 and sim.sum() > 2000, "both figures are drawn in every cell"
+        # The fixed camera frames the whole 5 m walk, so the figure is smaller than a follow camera's.
+        assert cap.sum() > 500 and sim.sum() > 500, "both figures are drawn in every cell"
     assert max(mismatch) < 0.08
 
 
@@ -185,3 +192,238 @@ def test_ghost_handlers_do_not_leak_across_files_or_reloads(addon, addon_module,
         bpy.ops.preferences.addon_enable(module=addon_module)
     overlay = _mod(addon, "addon.overlay")
     assert overlay.live_draw_handlers() == 1 and overlay.app_handler_count() == 2
+
+
+# Issue 10, item 7: props, framing, no container root, the camera across the action -----------------
+
+def _read_png(path) -> np.ndarray:
+    """(H, W, 3) uint8 of a PNG as ``preview.write_png`` writes it (8-bit RGB, filter 0 on every row)."""
+    data = open(path, "rb").read()
+    pos, idat, w, h = 8, b"", 0, 0
+    while pos < len(data):
+        (n,) = struct.unpack(">I", data[pos:pos + 4])
+        tag, body = data[pos + 4:pos + 8], data[pos + 8:pos + 8 + n]
+        if tag == b"IHDR":
+            w, h = struct.unpack(">II", body[:8])
+        elif tag == b"IDAT":
+            idat += body
+        pos += 12 + n
+    raw = np.frombuffer(zlib.decompress(idat), dtype=np.uint8).reshape(h, 1 + 3 * w)
+    assert not raw[:, 0].any()
+    return raw[:, 1:].reshape(h, w, 3)
+
+
+def _cell(sheet: np.ndarray, result, i: int) -> np.ndarray:
+    w, h = result.cell_size
+    y0, x0 = (i // result.columns) * h, (i % result.columns) * w
+    return sheet[y0:y0 + h, x0:x0 + w].astype(int)
+
+
+def _patch(cell: np.ndarray, xy, r: int = 2) -> np.ndarray:
+    """Median colour of the (2r+1)^2 pixels around pixel ``xy`` (column, row)."""
+    x, y = int(round(xy[0])), int(round(xy[1]))
+    assert r <= x < cell.shape[1] - r and r <= y < cell.shape[0] - r, f"pixel {xy} is outside the cell"
+    return np.median(cell[y - r:y + r + 1, x - r:x + r + 1].reshape(-1, 3), axis=0)
+
+
+def _is_static(c) -> bool:      # teal: green and blue well above red
+    return c[1] > c[0] + 30 and c[2] > c[0] + 25
+
+
+def _is_kinematic(c) -> bool:   # magenta: red and blue well above green
+    return c[0] > c[1] + 40 and c[2] > c[1] + 40
+
+
+def _is_dynamic(c) -> bool:     # yellow-green: green above red, both well above blue
+    return c[1] > c[0] + 10 and c[1] > c[2] + 40
+
+
+def _world(obj, local) -> np.ndarray:
+    m = np.array(obj.matrix_world)
+    return m[:3, :3] @ np.asarray(local, dtype=float) + m[:3, 3]
+
+
+def _hand_made_result(addon, obj, action, start: int, end: int, meta_extra=None):
+    """Play ``action`` on ``obj``'s "Stunt Double" track over the capture, as a bake would."""
+    action_io = _mod(addon, "addon.action_io")
+    bake = _mod(addon, "addon.bake")
+    action_io.push_active_action_down(obj, bake.CAPTURE_TRACK_NAME)
+    track = obj.animation_data.nla_tracks.new()
+    track.name = bake.TRACK_NAME
+    action_io.add_strip(track, action, obj, start, "Stunt Double")
+    meta = {"frame_start": start, "frame_end": end, "root_bone": _hips(obj), "floor_height": 0.0}
+    meta.update(meta_extra or {})
+    action["stunt_double"] = {k: v for k, v in meta.items() if v is not None}
+    return track
+
+
+def _hips(obj) -> str:
+    return next(b.name for b in obj.data.bones if b.name.endswith("Hips"))
+
+
+def _shift_root(addon, action, obj, offset_at) -> None:
+    """Add the armature-space displacement ``offset_at(frame)`` to the root bone's location keys."""
+    action_io = _mod(addon, "addon.action_io")
+    hips = obj.data.bones[_hips(obj)]
+    rest = np.array(hips.matrix_local)[:3, :3]
+    path = f'pose.bones["{hips.name}"].location'
+    curves = {fc.array_index: fc for fc in action_io.iter_fcurves(action) if fc.data_path == path}
+    assert sorted(curves) == [0, 1, 2]
+    for i, fc in curves.items():
+        for kp in fc.keyframe_points:
+            d = float((rest.T @ offset_at(kp.co[0]))[i])
+            kp.co[1] += d
+            kp.handle_left[1] += d
+            kp.handle_right[1] += d
+        fc.update()
+
+
+def test_camera_looks_across_the_main_direction_of_the_played_travel(addon, empty_file, tmp_path):
+    """A standing capture whose result glides 3 m out along 30 degrees and most of the way back, drifting
+    0.6 m sideways: the camera looks across the glide (the played travel's principal direction), not
+    along a fixed axis and not across the start-to-end line, and frames the whole glide."""
+    clip = synth_bvh.generate(motion="idle", duration=4.0, fps=30, naming="mixamo")
+    bpy.ops.import_anim.bvh(filepath=str(synth_bvh.write_bvh(clip, tmp_path / "idle.bvh")), global_scale=1.0,
+                            update_scene_fps=True, update_scene_duration=True)
+    obj = bpy.context.object
+    u = np.array([math.cos(math.radians(30)), math.sin(math.radians(30)), 0.0])
+    v = np.array([-u[1], u[0], 0.0])
+
+    def glide(f):
+        t = float(np.clip((f - 2) / 58.0, 0, 1)), float(np.clip((f - 60) / 60.0, 0, 1))
+        return 3.0 * t[0] * u - 2.8 * t[1] * u + 0.6 * t[1] * v
+
+    result_action = obj.animation_data.action.copy()
+    _shift_root(addon, result_action, obj, glide)
+    _hand_made_result(addon, obj, result_action, 2, 120)
+    frames = np.arange(2, 121)
+    hips = bone_heads(obj, frames)[:, obj.pose.bones.find(_hips(obj))]
+    np.testing.assert_allclose(hips[58] - hips[0], 3.0 * u, atol=0.1)  # the fixture plays the glide (+ sway)
+    xy = hips[:, :2] - hips[:, :2].mean(axis=0)
+    vals, vecs = np.linalg.eigh(xy.T @ xy)
+    principal = np.append(vecs[:, np.argmax(vals)], 0.0)
+
+    result, _ = _sheet(addon, obj, tmp_path / "glide.png", frames=6, resolution=(640, 360), columns=3)
+    view = result.view_direction
+    across = math.degrees(math.asin(min(1.0, abs(float(view @ principal)))))
+    print(f"glide: view {np.round(view, 3)}, principal travel {np.round(principal, 3)}, "
+          f"{across:.1f} deg off perpendicular")
+    assert abs(view[2]) < 1e-6 and abs(np.linalg.norm(view) - 1) < 1e-6
+    assert across < 3.0
+    # The whole glide is framed: the pelvis is inside the simulation half in every cell.
+    w, h = result.cell_size
+    for i, f in enumerate(result.frames):
+        col, row = result.project(hips[f - 2])[0]
+        assert w / 2 < col < w and 0 < row < h, f"frame {f}: the pelvis is drawn at ({col:.0f}, {row:.0f})"
+
+
+def _add_container_root(obj) -> str:
+    """Parent the root bone to a new, unanimated joint_Root from the armature origin (like Bandai's BVHs)."""
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.object.mode_set(mode='EDIT')
+    bones = obj.data.edit_bones
+    hips = bones[_hips(obj)]
+    root = bones.new("joint_Root")
+    root.head = (0.0, 0.0, 0.0)
+    root.tail = hips.head.copy()
+    hips.parent = root
+    hips.use_connect = False
+    bpy.ops.object.mode_set(mode='OBJECT')
+    return "joint_Root"
+
+
+@pytest.mark.parametrize("recorded", [True, False], ids=["root-recorded", "root-detected"])
+def test_static_container_root_is_not_drawn(addon, walk, tmp_path, recorded):
+    """A static joint_Root from the origin to the pelvis is skipped: the bake's recorded root, or, without
+    that record, a still, single-child parentless bone. Where the figure has walked away, the root's
+    stick would stand at the origin: nothing is drawn there."""
+    root = _add_container_root(walk)
+    _hand_made_result(addon, walk, walk.animation_data.action, 2, 120,
+                      meta_extra={"root_bone": None if not recorded else _hips(walk)})
+    if not recorded:
+        assert "root_bone" not in walk.animation_data.nla_tracks["Stunt Double"].strips[0].action["stunt_double"]
+    result, _ = _sheet(addon, walk, tmp_path / "root.png", frames=8, resolution=(W, H))
+    assert root not in result.drawn_bones[walk.name] and _hips(walk) in result.drawn_bones[walk.name]
+    bone = walk.data.bones[root]
+    stick = np.array([_world(walk, np.array(bone.head_local) + t * (np.array(bone.tail_local) -
+                                                                    np.array(bone.head_local)))
+                      for t in np.linspace(0.2, 0.8, 7)])
+    hips = bone_heads(walk, result.frames)[:, walk.pose.bones.find(_hips(walk))]
+    checked = 0
+    for i, f in enumerate(result.frames):
+        if abs(float((hips[i] - stick[0]) @ result.right)) < 1.0:
+            continue  # the figure itself stands there
+        for half in ("simulation", "capture"):
+            px = result.project(stick, half)
+            w, h = result.cell_size
+            lo = 0 if half == "capture" else w // 2
+            assert np.all((px[:, 0] > lo) & (px[:, 0] < lo + w // 2) & (px[:, 1] > 0) & (px[:, 1] < h))
+            a = result.alpha[i][np.round(px[:, 1]).astype(int), np.round(px[:, 0]).astype(int)]
+            assert a.max() < 0.05, f"frame {f}, {half} half: the container root is drawn (alpha {a.max():.2f})"
+            checked += 1
+    assert checked >= 4
+
+
+def test_colliders_and_props_are_drawn_at_their_played_pose(addon, walk, tmp_path):
+    """A static box and a resting dynamic box behind the walk's start, and a kinematic box driving along, are
+    drawn in both halves in their colours, the mover at its place at each cell's frame; the user's scene
+    is left alone."""
+    scene = bpy.context.scene
+    frames = np.arange(2, 121)
+    hips = bone_heads(walk, frames)[:, walk.pose.bones.find(_hips(walk))]
+    travel = hips[-1] - hips[0]
+    travel[2] = 0.0
+    along = travel / np.linalg.norm(travel)
+    aside = np.cross([0.0, 0.0, 1.0], along)
+
+    def box(name, size, location, role, mass=5.0):
+        mesh = bpy.data.meshes.new(name)
+        mesh.from_pydata([(x, y, z) for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)], [],
+                         [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)])
+        ob = bpy.data.objects.new(name, mesh)
+        scene.collection.objects.link(ob)
+        ob.location, ob.scale = tuple(location), size
+        ob.stunt_double_collider.role, ob.stunt_double_collider.mass = role, mass
+        return ob
+
+    ground = np.array([0.0, 0.0, 1.0])
+    static = box("Crate", (0.6, 0.6, 1.2), hips[0] - 1.8 * along + 1.0 * aside - (hips[0][2] - 0.6) * ground,
+                 'STATIC')
+    dynamic = box("Barrel", (0.5, 0.5, 0.5), hips[0] - 0.8 * along - 1.0 * aside - (hips[0][2] - 0.25) * ground,
+                  'DYNAMIC')
+    # The cart drives along 1.2 m ahead of the walker and 1.5 m beside it: it never covers the figure.
+    mover = box("Cart", (0.5, 0.5, 0.4), hips[0] + 1.2 * along - 1.5 * aside - (hips[0][2] - 0.4) * ground,
+                'KINEMATIC')
+    start = np.array(mover.location)
+    for f, p in ((2, start), (120, start + (hips[-1] - hips[0]) * [1, 1, 0])):
+        mover.location = tuple(p)
+        mover.keyframe_insert("location", frame=f)
+    action_io = _mod(addon, "addon.action_io")
+    for fc in action_io.iter_fcurves(mover.animation_data.action):
+        for kp in fc.keyframe_points:
+            kp.interpolation = 'LINEAR'
+    assert bpy.ops.stunt_double.simulate_range(frame_start=2, frame_end=120) == {'FINISHED'}
+    assert dynamic.animation_data.nla_tracks.get("Stunt Double") is not None  # the prop was baked
+    scene.frame_set(17)
+    before = _scene_state()
+    result, seconds = _sheet(addon, walk, tmp_path / "props.png", frames=8, resolution=(W, H))
+    print(f"props: 8 frames at {W}x{H} in {seconds:.2f} s")
+    assert _scene_state() == before
+    assert result.props == {"Barrel": 'DYNAMIC', "Cart": 'KINEMATIC', "Crate": 'STATIC'}
+    sheet = _read_png(result.filepath)
+    for i, f in enumerate(result.frames):
+        cell = _cell(sheet, result, i)
+        scene.frame_set(f)
+        places = {name: np.array(scene.objects[name].matrix_world.translation) for name in result.props}
+        for half in ("simulation", "capture"):
+            crate = _patch(cell, result.project(places["Crate"] + [0, 0, 0.35], half)[0])
+            barrel = _patch(cell, result.project(places["Barrel"], half)[0])
+            cart = _patch(cell, result.project(places["Cart"], half)[0])
+            assert _is_static(crate), f"frame {f}, {half}: no static colour at the crate: {crate}"
+            assert _is_kinematic(cart), f"frame {f}, {half}: no kinematic colour at the cart: {cart}"
+            assert _is_dynamic(barrel), f"frame {f}, {half}: no dynamic colour at the barrel: {barrel}"
+        # The cart has moved on: where it stood at frame 2 is empty in the last cells.
+        if i >= 6:
+            empty = _patch(cell, result.project(start, "simulation")[0])
+            assert not _is_kinematic(empty), f"frame {f}: the cart is still drawn where it started"
+    scene.frame_set(17)
