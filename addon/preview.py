@@ -450,6 +450,13 @@ def render_contact_sheet(scene, obj, filepath: str, frames: int = 8, resolution:
             for ob in (played, captured):
                 ob.hide_render = True
             props.append((role, played, captured, drawn[0], drawn[1]))
+        # A baked prop that nothing else animates keeps, muted, the pose it was last evaluated at; in the
+        # capture's world it stands where its bake starts (the bake holds that pose before its range).
+        for _, played, captured, _, _ in props:
+            result = bake.find_track(played)
+            if result is not None and len(result.strips):
+                tmp.frame_set(int(result.strips[0].frame_start))
+                captured.matrix_world = played.evaluated_get(_depsgraph(tmp)).matrix_world.copy()
 
         # Pass 1: the pose of everything at every cell frame, and the root's path over the whole range.
         samples = sorted(set(cells) | set(preview_frames(start, end, PATH_SAMPLES)))
