@@ -12,7 +12,8 @@ The body: every bone of an armature is a capsule from its head to its tail
 with a radius per bone (``segment_radius``: the add-on humanoid's capsule
 radii for a 1.75 m adult, by bone-name keyword, scaled by ``figure_height``,
 the body's largest extent over the sampled frames; pass ``radii=`` to use a constant such as 0.04, a dict or a callable
-instead). A static container root (a BVH ``joint_Root`` that never moves) is
+instead); a bone with no children is cut to ``END_LENGTH`` (Blender invents
+tails for zero-length BVH end joints). A static container root (a BVH ``joint_Root`` that never moves) is
 not part of the body (``body_bones``), nor are bones shorter than 1 mm with no
 children (end markers).
 
@@ -49,6 +50,10 @@ SEGMENT_RADII = {
     "foot": 0.045, "toe": 0.025, "other": 0.030,
 }
 REFERENCE_HEIGHT = 1.75
+# Longest capsule (m, 1.75 m adult) of a bone with no children. Blender invents tails for zero-length
+# BVH end joints (Bandai's Toes_L gets 118 mm, pointing wherever its parent pointed in the rest pose,
+# and then reaches 3 cm into the floor on a swing), so end bones are cut to about the real segment.
+END_LENGTH = {"toe": 0.06, "finger": 0.04, "hand": 0.10, "head": 0.12, "foot": 0.16}
 
 # The first keyword found in the lower-cased bone name wins (specific words before those they contain).
 _KEYWORDS = (
@@ -105,6 +110,7 @@ class ArmatureTrack:
     tails: np.ndarray        # (F, nb, 3) world tails, m
     radii: np.ndarray        # (nb,) capsule radius per bone, m
     body: np.ndarray         # (nb,) bool: the bones that count as the body (see body_bones)
+    ends: np.ndarray = None  # (F, nb, 3) capsule ends: the tails, end bones cut to END_LENGTH
 
     def index(self, bone: str) -> int:
         """Index of a bone by name, or by part: "pelvis", "head", "neck", "chest", "foot_l", "hand_r",
@@ -153,8 +159,7 @@ def find_bone(names, part: str) -> str:
     key = part.lower()
     if key == "hips":
         key = "pelvis"
-    segment, _, side = key.partition("_")
-    side = side.upper()[:1]
+    segment, side = (key[:-2], key[-1].upper()) if key[-2:] in ("_l", "_r") else (key, "")
     matches = [n for n in names if segment_of(n) == segment and (not side or side_of(n) == side)]
     if segment == "pelvis":  # CMU's LHipJoint/RHipJoint are pelvis pieces; the unsided bone is the pelvis
         matches = sorted(matches, key=lambda n: side_of(n) != "")
@@ -223,6 +228,19 @@ def _radii(obj, radii, height: float) -> np.ndarray:
     return np.full(len(names), float(radii))
 
 
+def _capsule_ends(obj, heads: np.ndarray, tails: np.ndarray, height: float) -> np.ndarray:
+    ends = tails.copy()
+    for i, pb in enumerate(obj.pose.bones):
+        cap = END_LENGTH.get(segment_of(pb.name)) if not pb.bone.children else None
+        if cap is None:
+            continue
+        d = tails[:, i] - heads[:, i]
+        length = np.linalg.norm(d, axis=-1, keepdims=True)
+        limit = cap * height / REFERENCE_HEIGHT
+        ends[:, i] = heads[:, i] + d * np.minimum(1.0, limit / np.maximum(length, 1e-12))
+    return ends
+
+
 def sample(scene, frames, armatures=(), colliders=(), radii=None) -> Playback:
     """Step ``scene`` through ``frames`` once and record every armature's bones and every collider's box.
 
@@ -262,9 +280,11 @@ def sample(scene, frames, armatures=(), colliders=(), radii=None) -> Playback:
     pb = Playback(frames=frames)
     for a, obj in enumerate(arms):
         body = body_bones(obj, heads[a], tails[a])
+        height = figure_height(heads[a], body)
         pb.armatures[obj.name] = ArmatureTrack(
             name=obj.name, frames=frames, bone_names=tuple(b.name for b in obj.pose.bones), heads=heads[a],
-            tails=tails[a], radii=_radii(obj, radii, figure_height(heads[a], body)), body=body)
+            tails=tails[a], radii=_radii(obj, radii, height), body=body,
+            ends=_capsule_ends(obj, heads[a], tails[a], height))
     for c, obj in enumerate(cols):
         lo, hi = boxes[c].min(axis=1), boxes[c].max(axis=1)           # (F, 3) local
         centre_local, half_local = (lo + hi) / 2, (hi - lo) / 2
@@ -355,7 +375,7 @@ def segment_distance(p0, p1, q0, q1) -> np.ndarray:
 def penetration_by_bone(track: ArmatureTrack, box: BoxTrack) -> np.ndarray:
     """(F, nb) penetration depth (m, 0 when apart) of every body capsule into ``box`` at every frame."""
     assert np.array_equal(track.frames, box.frames), "sample the armature and the box together"
-    dist = segment_box_distance(track.heads, track.tails, box.centres[:, None], box.axes[:, None],
+    dist = segment_box_distance(track.heads, track.ends, box.centres[:, None], box.axes[:, None],
                                 box.half[:, None])
     depth = np.maximum(track.radii[None, :] - dist, 0.0)
     depth[:, ~track.body] = 0.0
@@ -404,10 +424,10 @@ def bone_positions(pb: Playback, armature: str, bones=("pelvis", "head", "foot_l
 
 
 def bone_distance(pb: Playback, armature_a: str, bone_a: str, armature_b: str, bone_b: str) -> np.ndarray:
-    """(F,) distance (m) between two bones' segments (head to tail, radii not subtracted)."""
+    """(F,) distance (m) between two bones' capsule axes (head to capsule end, radii not subtracted)."""
     a, b = pb.armatures[armature_a], pb.armatures[armature_b]
     i, j = a.index(bone_a), b.index(bone_b)
-    return segment_distance(a.heads[:, i], a.tails[:, i], b.heads[:, j], b.tails[:, j])
+    return segment_distance(a.heads[:, i], a.ends[:, i], b.heads[:, j], b.ends[:, j])
 
 
 def close_frames(pb: Playback, armature_a: str, bone_a: str, armature_b: str, bone_b: str,

@@ -25,7 +25,7 @@ def _box(name, size, centre, role='STATIC'):
 
 
 def _rig(name, location=(0.0, 0.0, 0.0)):
-    """joint_Root (0,0,0)-(0,0,0.5), static; Hips (0,0,1)-(0,0,1.5) under it; Hand_R (0,0,1.5)-(0.5,0,1.5)."""
+    """joint_Root (0,0,0)-(0,0,0.5), static; Hips (0,0,1)-(0,0,1.5) under it; UpperArm_R (0,0,1.5)-(0.5,0,1.5)."""
     arm = bpy.data.armatures.new(name)
     obj = bpy.data.objects.new(name, arm)
     bpy.context.scene.collection.objects.link(obj)
@@ -36,7 +36,7 @@ def _rig(name, location=(0.0, 0.0, 0.0)):
     root.head, root.tail = (0.0, 0.0, 0.0), (0.0, 0.0, 0.5)
     hips = arm.edit_bones.new("Hips")
     hips.head, hips.tail, hips.parent = (0.0, 0.0, 1.0), (0.0, 0.0, 1.5), root
-    hand = arm.edit_bones.new("Hand_R")
+    hand = arm.edit_bones.new("UpperArm_R")  # an arm, so END_LENGTH does not cut the end bone
     hand.head, hand.tail, hand.parent = (0.0, 0.0, 1.5), (0.5, 0.0, 1.5), hips
     bpy.ops.object.mode_set(mode='OBJECT')
     return obj
@@ -93,16 +93,16 @@ def _expected_depth(frames, box_x):
 def test_positions_and_body_of_a_tiny_rig(tiny):
     pb, frames = tiny
     walker = pb.armatures["Walker"]
-    assert walker.bone_names == ("joint_Root", "Hips", "Hand_R")
+    assert walker.bone_names == ("joint_Root", "Hips", "UpperArm_R")
     assert walker.body.tolist() == [False, True, True]                    # the static container root is out
     assert pb.armatures["Receiver"].body.tolist() == [False, True, True]  # a still figure keeps its pelvis
     x = _x(frames)
     np.testing.assert_allclose(walker.position("pelvis"), np.column_stack([x, 0 * x, 0 * x + 1.0]), atol=1e-6)
-    np.testing.assert_allclose(walker.position("hand_r", "tail"), np.column_stack([x + 0.5, 0 * x, 0 * x + 1.5]),
+    np.testing.assert_allclose(walker.position("upper_arm_r", "tail"), np.column_stack([x + 0.5, 0 * x, 0 * x + 1.5]),
                                atol=1e-6)
-    positions = pc.bone_positions(pb, "Receiver", ("hips", "hand_r"), point="mid")
+    positions = pc.bone_positions(pb, "Receiver", ("hips", "upper_arm_r"), point="mid")
     np.testing.assert_allclose(positions["hips"], np.tile([2.0, 0.0, 1.25], (len(frames), 1)), atol=1e-6)
-    np.testing.assert_allclose(positions["hand_r"], np.tile([2.25, 0.0, 1.5], (len(frames), 1)), atol=1e-6)
+    np.testing.assert_allclose(positions["upper_arm_r"], np.tile([2.25, 0.0, 1.5], (len(frames), 1)), atol=1e-6)
     with pytest.raises(KeyError):
         walker.index("foot_l")
 
@@ -118,7 +118,7 @@ def test_static_penetration_known_depths(tiny):
     np.testing.assert_array_equal(depths["Post"], 0.0)
     deepest, where = pc.max_static_penetration(pb, "Walker")
     np.testing.assert_allclose(deepest, expected, atol=1e-6)
-    assert where[0] is None and where[-1] in ("Hips -> Wall", "Hand_R -> Wall")
+    assert where[0] is None and where[-1] in ("Hips -> Wall", "UpperArm_R -> Wall")
     # The container root alone reaches the post: counted, it would be 0.3 m deep in it.
     walker = pb.armatures["Walker"]
     walker.body[:] = True
@@ -144,7 +144,7 @@ def test_contact_with_a_moving_box_and_frames_after_the_keys(tiny):
 
 def test_close_frames_between_two_armatures(tiny):
     pb, frames = tiny
-    close, dist = pc.close_frames(pb, "Walker", "hand_r", "Receiver", "pelvis", 0.85)
+    close, dist = pc.close_frames(pb, "Walker", "upper_arm_r", "Receiver", "pelvis", 0.85)
     # The hand's tip (x + 0.5, 0, 1.5) is nearest the receiver's hips segment x = 2, z 1..1.5.
     np.testing.assert_allclose(dist, 1.5 - _x(frames), atol=1e-6)
     np.testing.assert_array_equal(close, np.arange(8, 16))
@@ -156,7 +156,7 @@ def test_max_displacement_per_frame(tiny):
     assert step.shape == (len(frames) - 1,)
     np.testing.assert_allclose(step[:10], 0.1, atol=1e-6)   # frames 1 -> 11: 0.1 m a frame
     np.testing.assert_allclose(step[10:], 0.0, atol=1e-9)   # held after the last key
-    assert set(bone[:10]) <= {"Hips", "Hand_R"}
+    assert set(bone[:10]) <= {"Hips", "UpperArm_R"}
 
 
 def test_geometry_against_brute_force():
@@ -188,7 +188,8 @@ def test_bone_names_of_the_shared_rigs():
               "Hand_L", "Shoulder_R", "UpperArm_R", "LowerArm_R", "Hand_R", "UpperLeg_L", "LowerLeg_L", "Foot_L",
               "Toes_L", "UpperLeg_R", "LowerLeg_R", "Foot_R", "Toes_R")
     parts = {"pelvis": "Hips", "head": "Head", "foot_l": "Foot_L", "foot_r": "Foot_R", "hand_l": "Hand_L",
-             "hand_r": "Hand_R", "shin_l": "LowerLeg_L", "toe_r": "Toes_R", "forearm_l": "LowerArm_L"}
+             "hand_r": "Hand_R", "upper_arm_r": "UpperArm_R", "shin_l": "LowerLeg_L", "toe_r": "Toes_R",
+             "forearm_l": "LowerArm_L"}
     for part, bone in parts.items():
         assert pc.find_bone(bandai, part) == bone
     cmu = ("Hips", "LHipJoint", "LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase", "RHipJoint", "RightUpLeg",
@@ -214,6 +215,13 @@ def test_capture_walks_through_the_wall_scene(empty_file, shared_data):
     seconds = time.perf_counter() - t
     walker = pb.armatures[built.armature.name]
     assert not walker.body[walker.bone_names.index("joint_Root")]
+    # Blender invented a 118 mm tail for the zero-length Toes_L end joint: the capsule is cut to a toe.
+    toe = walker.index("Toes_L")
+    height = pc.figure_height(walker.heads, walker.body)
+    assert 1.2 < height < 1.8
+    assert np.linalg.norm(walker.tails[0, toe] - walker.heads[0, toe]) > 0.1
+    np.testing.assert_allclose(np.linalg.norm(walker.ends[:, toe] - walker.heads[:, toe], axis=-1),
+                               pc.END_LENGTH["toe"] * height / pc.REFERENCE_HEIGHT, rtol=1e-6)
     depth, where = pc.max_static_penetration(pb, built.armature.name)
     step, _ = pc.max_displacement(walker)
     hips = walker.position("pelvis")
