@@ -133,15 +133,17 @@ def preview_frames(frame_start: int, frame_end: int, count: int) -> list[int]:
 
 
 def baked_range(obj) -> tuple[int, int]:
+    """The simulated range, or as far as the result's strips reach when the bake goes on past it."""
     track = bake.find_track(obj)
     if track is None or len(track.strips) == 0:
         raise StuntDoubleError(f"'{obj.name}' has no Stunt Double result to preview: Simulate Range first")
     action = track.strips[0].action
     meta = action.get("stunt_double") if action is not None else None
+    reach = int(math.floor(max(s.frame_end for s in track.strips)))
     if meta is not None:
-        return int(meta["frame_start"]), int(meta["frame_end"])
+        return int(meta["frame_start"]), max(int(meta["frame_end"]), reach)
     strip = track.strips[0]
-    return int(strip.frame_start), int(strip.frame_end)
+    return int(strip.frame_start), reach
 
 
 # Stick-figure mesh ---------------------------------------------------------------------------------

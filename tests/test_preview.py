@@ -427,3 +427,46 @@ def test_colliders_and_props_are_drawn_at_their_played_pose(addon, walk, tmp_pat
             empty = _patch(cell, result.project(start, "simulation")[0])
             assert not _is_kinematic(empty), f"frame {f}: the cart is still drawn where it started"
     scene.frame_set(17)
+
+
+def test_shared_scenes_show_the_receiver_and_the_toppled_post(addon, empty_file, shared_data, tmp_path):
+    """demo_scenes' kick: the receiver (another baked figure) is drawn in both halves. Topple: in the
+    capture half the post stands where the bake starts in every cell, however the user left the scene,
+    while the simulation half shows it fallen by the end."""
+    import demo_scenes
+    built = demo_scenes.scene_kick(shared_data)
+    demo_scenes.select(built.armature)
+    assert bpy.ops.stunt_double.simulate_range(frame_start=built.start, frame_end=built.end) == {'FINISHED'}
+    result, _ = _sheet(addon, built.armature, tmp_path / "kick.png", frames=4, resolution=(W, H))
+    assert result.figures == ["Kicker", "Receiver"]
+    sheet = _read_png(result.filepath)
+    receiver = built.others[0]
+    chest = bone_heads(receiver, result.frames)[:, receiver.pose.bones.find("Chest")]
+    preview = _mod(addon, "addon.preview")
+    for i in range(len(result.frames)):
+        for half in ("simulation", "capture"):
+            x, y = np.round(result.project(chest[i], half)[0]).astype(int)
+            window = _cell(sheet, result, i)[y - 4:y + 5, x - 4:x + 5].reshape(-1, 3)
+            # The pale figure colours are bright in every channel; the background is 33-36.
+            assert window.min(axis=1).max() > 90, f"cell {i}, {half}: no receiver at its chest"
+    assert preview.OTHER_SIM_COLOR != preview.SIM_COLOR
+
+    bpy.ops.wm.read_homefile(use_empty=True)
+    built = demo_scenes.scene_topple(shared_data)
+    demo_scenes.select(built.armature)
+    assert bpy.ops.stunt_double.simulate_range(frame_start=built.start, frame_end=built.end) == {'FINISHED'}
+    scene = bpy.context.scene
+    post = built.props["Post"]
+    scene.frame_set(built.start)
+    standing_top = np.array(post.matrix_world) @ np.array([0.0, 0.0, 0.4, 1.0])
+    scene.frame_set(built.end)  # the user leaves the scene with the post fallen
+    fallen = np.array(post.matrix_world)
+    assert fallen[2, 3] < 0.3 and abs(fallen[:3, 2] @ [0, 0, 1]) < 0.7
+    result, _ = _sheet(addon, built.armature, tmp_path / "topple.png", frames=4, resolution=(W, H))
+    sheet = _read_png(result.filepath)
+    for i, f in enumerate(result.frames):
+        cell = _cell(sheet, result, i)
+        top = _patch(cell, result.project(standing_top[:3] - [0, 0, 0.08], "capture")[0])
+        assert _is_dynamic(top), f"frame {f}: the capture half's post does not stand ({top})"
+    last = _patch(_cell(sheet, result, len(result.frames) - 1), result.project(standing_top[:3] - [0, 0, 0.08])[0])
+    assert not _is_dynamic(last), f"the simulation half's post still stands at frame {result.frames[-1]}"
