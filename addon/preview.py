@@ -538,7 +538,7 @@ def render_contact_sheet(scene, obj, filepath: str, frames: int = 8, resolution:
             zmax = max(zmax, float(np.clip(up_, zmin, zmax + margin).max()))
         aspect = h / w
         # Each half is d wide and the frame is 2 d * aspect high; leave room for the labels.
-        d = max((hi - lo) / 0.9, 0.4, (zmax - zmin) / (2.0 * aspect * (1.0 - LABEL_BAND) * 0.9))
+        d = max((hi - lo) / 0.86, 0.4, (zmax - zmin) / (2.0 * aspect * (1.0 - LABEL_BAND) * 0.9))
         frame_h = 2.0 * d * aspect
         zc = zmin - 0.04 * frame_h + frame_h / 2.0  # a little floor below the feet
         mid = (lo + hi) / 2.0

@@ -312,8 +312,9 @@ def test_camera_looks_across_the_main_direction_of_the_played_travel(addon, empt
     assert across < 3.0
     # The whole glide is framed: the pelvis is inside the simulation half in every cell.
     w, h = result.cell_size
-    for i, f in enumerate(result.frames):
-        col, row = result.project(hips[f - 2])[0]
+    played = bone_heads(obj, result.frames)[:, obj.pose.bones.find(_hips(obj))]
+    for f, p in zip(result.frames, played):
+        col, row = result.project(p)[0]
         assert w / 2 < col < w and 0 < row < h, f"frame {f}: the pelvis is drawn at ({col:.0f}, {row:.0f})"
 
 
