@@ -448,6 +448,8 @@ def render_contact_sheet(scene, obj, filepath: str, frames: int = 8, resolution:
                 ob.constraints.clear()
                 ob.parent = None
                 ob.color = PROP_COLORS[role]
+                ob.hide_render = False
+                ob.display_type = 'SOLID'  # a collider proxy is often shown as Wire or Bounds
                 drawn.append(ob)
             for ob in (played, captured):
                 ob.hide_render = True

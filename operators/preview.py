@@ -12,7 +12,8 @@ from .simulate import check_editable, invoke_file_browser, poll_active_object, r
 
 class STUNT_DOUBLE_OT_render_preview(bpy.types.Operator, ExportHelper):
     """Render evenly spaced frames of the baked range with Workbench into a PNG contact sheet: the \
-capture (blue, left) beside the simulation (orange, right) in every cell. The scene is left unchanged"""
+capture (blue, left) beside the simulation (orange, right) in every cell, with the colliders, seen across the \
+action. The scene is left unchanged"""
 
     bl_idname = "stunt_double.render_preview"
     bl_label = "Render Preview"

@@ -395,6 +395,7 @@ def test_colliders_and_props_are_drawn_at_their_played_pose(addon, walk, tmp_pat
     # The cart drives along 1.2 m ahead of the walker and 1.5 m beside it: it never covers the figure.
     mover = box("Cart", (0.5, 0.5, 0.4), hips[0] + 1.2 * along - 1.5 * aside - (hips[0][2] - 0.4) * ground,
                 'KINEMATIC')
+    static.display_type, static.hide_render = 'WIRE', True  # a proxy the user hides in renders: still drawn
     start = np.array(mover.location)
     for f, p in ((2, start), (120, start + (hips[-1] - hips[0]) * [1, 1, 0])):
         mover.location = tuple(p)
@@ -410,6 +411,7 @@ def test_colliders_and_props_are_drawn_at_their_played_pose(addon, walk, tmp_pat
     result, seconds = _sheet(addon, walk, tmp_path / "props.png", frames=8, resolution=(W, H))
     print(f"props: 8 frames at {W}x{H} in {seconds:.2f} s")
     assert _scene_state() == before
+    assert static.display_type == 'WIRE' and static.hide_render
     assert result.props == {"Barrel": 'DYNAMIC', "Cart": 'KINEMATIC', "Crate": 'STATIC'}
     sheet = _read_png(result.filepath)
     for i, f in enumerate(result.frames):
