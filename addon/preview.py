@@ -456,11 +456,17 @@ def render_contact_sheet(scene, obj, filepath: str, frames: int = 8, resolution:
             props.append((role, played, captured, drawn[0], drawn[1]))
         # A baked prop that nothing else animates keeps, muted, the pose it was last evaluated at; in the
         # capture's world it stands where its bake starts (the bake holds that pose before its range).
+        starts = {}
         for _, played, captured, _, _ in props:
             result = bake.find_track(played)
             if result is not None and len(result.strips):
-                tmp.frame_set(int(result.strips[0].frame_start))
-                captured.matrix_world = played.evaluated_get(_depsgraph(tmp)).matrix_world.copy()
+                starts.setdefault(int(result.strips[0].frame_start), []).append((played, captured))
+        for f, pairs_at in starts.items():
+            tmp.frame_set(f)
+            depsgraph = _depsgraph(tmp)
+            poses = [played.evaluated_get(depsgraph).matrix_world.copy() for played, _ in pairs_at]
+            for (_, captured), m in zip(pairs_at, poses):
+                captured.matrix_world = m
 
         # Pass 1: the pose of everything at every cell frame, and the root's path over the whole range.
         samples = sorted(set(cells) | set(preview_frames(start, end, PATH_SAMPLES)))
