@@ -343,8 +343,7 @@ def principal_direction(points: np.ndarray) -> tuple[np.ndarray, float]:
     return np.array([v[0], v[1], 0.0]), float(np.ptp(along))
 
 
-def _view_axes(root_path: np.ndarray, figure_pts: np.ndarray, moving_pts: np.ndarray,
-               others: list[np.ndarray]) -> np.ndarray:
+def _view_axes(root_path: np.ndarray, moving_pts: np.ndarray, others: list[np.ndarray]) -> np.ndarray:
     """``right``: the principal horizontal direction of the action, which the camera looks across.
 
     The figure's root travel when it travels (a walk is seen from its side);
@@ -511,7 +510,7 @@ def render_contact_sheet(scene, obj, filepath: str, frames: int = 8, resolution:
         moving = np.array([_bone_points(np.eye(4), p, lengths[0], idx[0]) for p in path_pose])
         moving = (moving - moving.mean(axis=0)).reshape(-1, 3)
         other_paths = [np.concatenate(p) for p in fig_pts[1:]]
-        right = _view_axes(root_path, all_fig, moving, other_paths)
+        right = _view_axes(root_path, moving, other_paths)
         up = np.array([0.0, 0.0, 1.0])
         back = np.cross(right, up)  # the camera's +Z: it looks along -back
         # Props between the camera and the figures would hide them: look from the figures' side.

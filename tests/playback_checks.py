@@ -33,6 +33,7 @@ whose axis is inside the box goes deeper than r.
     frames, dist = close_frames(pb, "Kicker", "foot_r", "Receiver", "head", 0.1)
     step, bone = max_displacement(pb.armatures["Walker"])  # (F-1,) m, and which bone
     hits = contact_frames(pb, "Walker", "Car")             # frames where any capsule is inside the car
+    v = bone_speed(pb.armatures["Receiver"], "head", fps)  # (F-1,) m/s
 """
 from __future__ import annotations
 
@@ -447,3 +448,11 @@ def max_displacement(track: ArmatureTrack, body_only: bool = True) -> tuple[np.n
                        np.linalg.norm(np.diff(track.tails[:, idx], axis=0), axis=-1))   # (F-1, n)
     k = np.argmax(moves, axis=1)
     return moves[np.arange(len(k)), k], [track.bone_names[idx[j]] for j in k]
+
+
+def bone_speed(track: ArmatureTrack, bone: str, fps: float, point: str = "head") -> np.ndarray:
+    """(F-1,) speed (m/s) of a bone's head, tail or mid-point between sampled frames (any spacing),
+    ``fps`` the scene's frames per second (``scene.render.fps / scene.render.fps_base``)."""
+    p = track.position(bone, point)
+    dt = np.diff(track.frames).astype(float) / float(fps)
+    return np.linalg.norm(np.diff(p, axis=0), axis=-1) / dt

@@ -8,9 +8,6 @@ import bpy
 import numpy as np
 import playback_checks as pc
 import pytest
-from blend_helpers import DATA
-
-WALK = DATA / "bvh" / "bandai_namco_dataset1" / "dataset-1_walk_normal_001.bvh"
 
 
 def _box(name, size, centre, role='STATIC'):
@@ -157,6 +154,9 @@ def test_max_displacement_per_frame(tiny):
     np.testing.assert_allclose(step[:10], 0.1, atol=1e-6)   # frames 1 -> 11: 0.1 m a frame
     np.testing.assert_allclose(step[10:], 0.0, atol=1e-9)   # held after the last key
     assert set(bone[:10]) <= {"Hips", "UpperArm_R"}
+    fps = bpy.context.scene.render.fps / bpy.context.scene.render.fps_base
+    speed = pc.bone_speed(pb.armatures["Walker"], "pelvis", fps)
+    np.testing.assert_allclose(speed, np.where(frames[1:] <= 11, 0.1 * fps, 0.0), atol=1e-6)
 
 
 def test_geometry_against_brute_force():
