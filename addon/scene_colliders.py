@@ -66,8 +66,9 @@ def _world_matrix(obj) -> np.ndarray:
 
 
 def fit_object(obj, depsgraph, path_frames: np.ndarray | None = None,
-               path_matrices: np.ndarray | None = None) -> Fit:
-    """The collider of ``obj`` at the current frame (KINEMATIC: its pose at every ``path_frames``)."""
+               path_matrices: np.ndarray | None = None, range_end: float | None = None) -> Fit:
+    """The collider of ``obj`` at the current frame (KINEMATIC: its pose at every ``path_frames``; it must
+    move by ``range_end``)."""
     props = obj.stunt_double_collider
     name, role = obj.name, props.role
     if obj.type != 'MESH':
@@ -122,9 +123,10 @@ def fit_object(obj, depsgraph, path_frames: np.ndarray | None = None,
     kw = {}
     if role == 'KINEMATIC':
         poses = np.array([np.concatenate(_pose(pm, centre)) for pm in path_matrices])
-        if np.ptp(poses, axis=0).max() < 1e-6:
+        in_range = poses[np.asarray(path_frames) <= (range_end if range_end is not None else np.inf)]
+        if np.ptp(in_range, axis=0).max() < 1e-6:
             raise InvalidSetting(f"kinematic collider '{name}' does not move over frames {int(path_frames[0])}-"
-                                 f"{int(path_frames[-1])}: animate it (keyframe its location or rotation) or make "
+                                 f"{int(range_end if range_end is not None else path_frames[-1])}: animate it (keyframe its location or rotation) or make "
                                  "it Static")
         kw = {"path_frames": np.asarray(path_frames, dtype=float), "path": poses}
     collider = Collider(name=name, role=role, shape=shape, size=size, position=tuple(float(v) for v in pos),
@@ -180,7 +182,7 @@ def terrain_fits(obj, depsgraph, m: np.ndarray) -> list[Fit]:
     return fits
 
 
-def scene_fits(scene, frame_start: int, frame_end: int) -> list[Fit]:
+def scene_fits(scene, frame_start: int, frame_end: int, frames_after: int = 0) -> list[Fit]:
     """Every collider of the scene at ``frame_start`` (kinematic paths over the range).
 
     Our own earlier bakes are muted while sampling, so a toppled prop starts
@@ -197,7 +199,9 @@ def scene_fits(scene, frame_start: int, frame_end: int) -> list[Fit]:
             muted.append(track)
     current = scene.frame_current, scene.frame_subframe
     try:
-        frames = np.arange(int(frame_start), int(frame_end) + 1)
+        # Kinematic movers are sampled past the range too: they go on along their animation while the
+        # figures and props settle after it.
+        frames = np.arange(int(frame_start), int(frame_end) + 1 + int(frames_after))
         kinematic = [o for o in objects if o.stunt_double_collider.role == 'KINEMATIC']
         paths = {o.name: np.empty((len(frames), 4, 4)) for o in kinematic}
         if kinematic:
@@ -211,7 +215,7 @@ def scene_fits(scene, frame_start: int, frame_end: int) -> list[Fit]:
         fits = []
         for obj in objects:
             try:
-                fit = fit_object(obj, depsgraph, frames, paths.get(obj.name))
+                fit = fit_object(obj, depsgraph, frames, paths.get(obj.name), range_end=frame_end)
                 fits.extend(fit if isinstance(fit, list) else [fit])
             except InvalidSetting as ex:
                 if str(ex) == "mirrored":

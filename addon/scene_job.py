@@ -89,7 +89,9 @@ class SceneJob:
             inputs.append(pipeline.CharacterInput(samples.skeleton, samples.frames, samples.fps, samples.world_rot,
                                                   samples.world_heads, s, schedule, events,
                                                   plan.targets if plan is not None else None))
-        self.fits = scene_colliders.scene_fits(scene, frame_start, frame_end)
+        fps = scene.render.fps / scene.render.fps_base
+        self.fits = scene_colliders.scene_fits(scene, frame_start, frame_end,
+                                               frames_after=int(np.ceil(settings.settle_time * fps)) + 1)
         self.timings["sample"] = time.perf_counter() - self.started
         t = time.perf_counter()
         settings_scene = getattr(scene, "stunt_double_scene", None)

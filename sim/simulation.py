@@ -65,6 +65,7 @@ SUPPORT_FRICTION = 0.2  # the feet take the root's horizontal force up to this s
 # stays on the root: capture feet slip, and a double that pushes harder than its grip skates)
 SETTLE_SPEED = 0.08   # m/s (and rad/s / 10 for joints): the figure and the props are at rest below this
 SETTLE_HOLD = 0.3     # s: ... for this long
+LIMP_DAMPING = 10.0  # 1/s: a limp joint keeps its tissue: kv of at least this times its inertia
 BRACE_TILT = math.radians(25.0)  # a released figure tipped this far braces for the fall
 BRACE_DROP = 0.12     # m: ... or with its root this far below the capture's
 BRACE_RATE = 6.0      # 1/s: how fast the arms go out
@@ -167,8 +168,9 @@ class Gains:
         self.root_limits = np.array([ROOT_FORCE_G * 9.81 * humanoid.total_mass, ROOT_TORQUE * humanoid.total_mass / 70.0])
         self.feedforward = bool(settings.feedforward)
         self.use_root = bool(settings.use_root_actuator)
-        # Limp is limp, but a hint of viscosity keeps a ragdoll from rattling.
-        self.kv_floor = 0.5 * self.inertia
+        # Limp is limp, but tissue damps a joint: a ragdoll neither rattles nor whips a hand round at
+        # thousands of radians per second when a car hits it.
+        self.kv_floor = LIMP_DAMPING * self.inertia
         self.kv_floor_dof = self.kv_floor.repeat(3)
 
 
@@ -286,6 +288,7 @@ class Simulation:
         self._return_decay = float(np.exp(-reference.dt / RETURN_TIME))
         self._recover_blocked = False  # released when the recover window came: the physics keeps the figure
         self.settled_steps = 0         # control steps simulated past the range
+        self._held_at_end = None
         self.brace = 0.0               # 0..1: the arms reaching out for a fall
         # Where the capture stands, every run: the feet carry the weight, and support is watched.
         self.stance = self._capture_stance()
@@ -999,14 +1002,14 @@ class Simulation:
         if rel.released:
             self._knocked = True
 
-    def _root_offsets(self, k: int) -> tuple[float, float, float]:
+    def _root_offsets(self, k: int, against_capture: bool = False) -> tuple[float, float, float]:
         """The root against where its actuator pulls: (horizontal distance m, tilt rad, height m).
 
-        While released the actuator's target waits with the figure, so the capture's path (with the
-        ground the figure stands on) is the reference then.
+        While released (or ``against_capture``) the actuator's target waits with the figure, so the
+        capture's path is the reference then.
         """
         qpos = self._root_qpos
-        if self.release.released:
+        if self.release.released or against_capture:
             target_pos = self.targets.root_pos[min(k, self.ref.steps - 1)]
             target_quat = self.targets.root_quat[min(k, self.ref.steps - 1)]
         else:
@@ -1231,8 +1234,22 @@ class Simulation:
 
     @property
     def held(self) -> bool:
-        """Not re-acquired by the range's end: the physics' result stays, with no pull back onto the capture."""
-        return self.release.released or self._recover_blocked
+        """Not re-acquired by the range's end: the physics' result stays, with no pull back onto the capture.
+
+        Released (or released in the recover window), or, whatever the release mode, ending off the
+        capture's path as a released figure would stay: down, tipped or pushed away.
+        """
+        if self.release.released or self._recover_blocked:
+            return True
+        if self.k < self.ref.steps:
+            return False
+        if self._held_at_end is None:
+            off, tilt, height = self._root_offsets(self.ref.steps, against_capture=True)
+            if self.settings.end_target == "NEXT_MOTION":
+                off = 0.0  # handed off from wherever it ends on the ground
+            self._held_at_end = bool(off > REACQUIRE_FACTOR * self.settings.release_distance
+                                     or tilt > REACQUIRE_TILT or abs(height) > REACQUIRE_HEIGHT)
+        return self._held_at_end
 
     def settle(self) -> int:
         """A released figure simulates on past the range, holding its last targets, until it rests.
@@ -1272,7 +1289,7 @@ def _settle(characters: list, at_rest, limit: int, movers) -> int:
         for c in characters:
             c._set_targets(c.ref.steps)
         if movers is not None and movers.paths:
-            movers.hold(d, first.ref.steps)
+            movers.drive(d, first.ref.steps + steps)  # kinematic movers go on along their animation
         mujoco.mj_step(first.model, d, first.h.substeps)
         steps += 1
         for c in characters:

@@ -141,6 +141,10 @@ def add_colliders(spec: mujoco.MjSpec, colliders: list[Collider], characters: in
     return world
 
 
+MOVER_MARGIN_STEPS = 1.5  # a kinematic mover's contact margin, in steps of its own travel
+MAX_MOVER_MARGIN = 0.05
+
+
 class Movers:
     """Drives kinematic colliders along their paths and records every mover's pose."""
 
@@ -156,7 +160,7 @@ class Movers:
         for c in world.movers:
             if c.role != "KINEMATIC":
                 continue
-            frames = frame_start + np.arange(steps + 2) * dt * fps
+            frames = frame_start + np.arange(steps + 2 + extra) * dt * fps
             pos = np.stack([np.interp(frames, c.path_frames, c.path[:, i]) for i in range(3)], axis=1)
             qs = quat.continuous(quat.normalize(np.asarray(c.path[:, 3:], dtype=float)))
             idx = np.clip(np.searchsorted(c.path_frames, frames, side="right") - 1, 0, len(c.path_frames) - 2)
@@ -166,6 +170,12 @@ class Movers:
             lin = np.diff(pos, axis=0) / dt
             ang = quat.log(quat.mul(quat.conj(rot[:-1]), rot[1:])) / dt
             self.paths[c.name] = (pos, rot, lin, ang)
+            # A fast mover covers centimetres per step: its contacts act from that far out, so a car at
+            # 10 m/s pushes a body off its surface instead of first driving a step's travel into it.
+            geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "geom_" + c.name)
+            if geom >= 0 and len(lin):
+                travel = float(np.linalg.norm(lin, axis=1).max()) * model.opt.timestep
+                model.geom_margin[geom] = min(MAX_MOVER_MARGIN, MOVER_MARGIN_STEPS * travel)
 
     def drive(self, data: mujoco.MjData, k: int) -> None:
         """Kinematic movers: on their path at step k, moving at the interval's velocity."""

@@ -94,18 +94,19 @@ def walker(data: Path, name: str = "Walker", **kw):
     return import_clip(data / WALK, name, **kw)
 
 
-def scene_obstacle(data: Path, height: float = 0.5, depth: float = 0.3) -> Built:
+def scene_obstacle(data: Path, height: float = 0.5, depth: float = 0.3, y: float = 1.0) -> Built:
     """The walk meets a 0.5 m static box across its path: the capture passes through, the double cannot."""
     w = walker(data)
-    box = add_box("Obstacle", (1.2, depth, height), (0.0, 1.0, height / 2))
+    box = add_box("Obstacle", (1.2, depth, height), (0.0, y, height / 2))
     select(w)
     return Built("obstacle", w, 2, 120, props={"Obstacle": box})
 
 
-def scene_wall(data: Path) -> Built:
-    """A 2 m static wall in the walk's path."""
+def scene_wall(data: Path, y: float = 1.5, angle: float = 0.0) -> Built:
+    """A 2 m static wall in the walk's path at ``y``, turned ``angle`` radians about Z."""
     w = walker(data)
-    wall = add_box("Wall", (2.0, 0.2, 2.0), (0.0, 1.5, 1.0))
+    wall = add_box("Wall", (2.0, 0.2, 2.0), (0.0, y, 1.0))
+    wall.rotation_euler = (0.0, 0.0, angle)
     select(w)
     return Built("wall", w, 2, 110, props={"Wall": wall})
 
@@ -145,15 +146,25 @@ def scene_kick(data: Path, receiver_scale: float = 1.0) -> Built:
     return Built("kick", kicker, 40, 100, others=[receiver], info={"contact_frame": 60})
 
 
-def scene_car(data: Path) -> Built:
-    """A 1.8 x 4 x 1.4 m kinematic box driving along +X at 10 m/s, timed to hit the walker at y = 2."""
+def scene_car(data: Path, speed: float = 10.0, y: float = 1.9, hit_frame: float = 52.0) -> Built:
+    """A 1.8 x 4 x 1.4 m kinematic box driving along +X at ``speed`` m/s, timed to hit the walker's side
+    at ``y`` (the walker's hips pass y = 1.9 near frame 52)."""
     bpy = _bpy()
     w = walker(data)
     fps = bpy.context.scene.render.fps / bpy.context.scene.render.fps_base
-    speed, y, hit_frame = 10.0, 1.9, 52.0   # the walker's hips pass y = 1.9 near frame 52
     car = add_box("Car", (4.0, 1.8, 1.4), (0.0, y, 0.72), role='KINEMATIC', friction=0.6)
-    x_at = lambda f: -2.35 + speed * (f - hit_frame) / fps  # front bumper (x + 2) at the walker's flank
-    for f in (1, 160):
+    # Front bumper (x + 2) at the walker's flank at hit_frame; the driver brakes 0.1 s after the hit at
+    # 0.7 g to a stop.
+    brake_frame, decel = hit_frame + 0.1 * fps, 0.7 * 9.81
+    stop_frame = brake_frame + speed / decel * fps
+
+    def x_at(f: float) -> float:
+        x = -2.35 + speed * (min(f, brake_frame) - hit_frame) / fps
+        if f > brake_frame:
+            t = (min(f, stop_frame) - brake_frame) / fps
+            x += speed * t - 0.5 * decel * t * t
+        return x
+    for f in range(1, 161):
         car.location = (x_at(f), y, 0.72)
         car.keyframe_insert("location", frame=f)
     for fc in _fcurves(car):
@@ -161,7 +172,8 @@ def scene_car(data: Path) -> Built:
             kp.interpolation = 'LINEAR'
     select(w)
     _common(w, recover_frames=0.0, blend_out=0.0)
-    return Built("car", w, 2, 110, props={"Car": car}, info={"direction": (1.0, 0.0, 0.0), "speed": speed})
+    return Built("car", w, 2, 110, props={"Car": car}, info={"direction": (1.0, 0.0, 0.0), "speed": speed,
+                                                            "hit_frame": hit_frame})
 
 
 def _fcurves(obj):
@@ -179,7 +191,8 @@ def scene_ledge(data: Path, height: float = 0.8) -> Built:
     bpy.context.scene.stunt_double_scene.ground = 'ZERO'
     select(w)
     _common(w, recover_frames=0.0, blend_out=0.0)
-    return Built("ledge", w, 2, 110, info={"height": height})
+    return Built("ledge", w, 2, 110, props={"Platform": bpy.context.scene.objects["Platform"]},
+                 info={"height": height, "edge_y": 4.0 - 2.2 / 2})
 
 
 def scene_boxes(data: Path, count: int = 20, mass: float = 3.0, gap: float = 0.002) -> Built:
