@@ -5,6 +5,7 @@
         [--body-mass 80] [--joint-stiffness 12] [--root-stiffness 4] \\
         [--gain-mode ADAPTIVE|MANUAL] [--settling-time 0.1] [--root-settling-time 0.2] \\
         [--root-strength 1] [--recover-frames 10] [--output out.blend] [--preview sheet.png]
+        [--record run.json]
 
 Overrides are stored on the armature's Stunt Double settings (so the file
 remembers what was baked), the simulation runs with progress on stdout, and the
@@ -126,6 +127,12 @@ def build_parser() -> argparse.ArgumentParser:
                           "(capture beside simulation) to this PNG")
     sim.add_argument("--preview-frames", type=int, default=8, metavar="N",
                      help="frames in the --preview contact sheet (default 8)")
+    sim.add_argument("--preview-resolution", type=int, nargs=2, default=(1280, 720), metavar=("W", "H"),
+                     help="size of each frame of the --preview contact sheet (default 1280 720)")
+    # issue 14: batch bakes read what was baked from this record
+    sim.add_argument("--record", metavar="JSON",
+                     help="after a successful bake (and preview), write the run's figures, glitches, settings, "
+                          "versions and the bake's keyframe fingerprint to this JSON file")
     return parser
 
 
@@ -207,6 +214,11 @@ def _run(args) -> int:
             raise _Exit(2, f"--preview {args.preview}: the folder {os.path.dirname(preview_path)} does not exist")
         if args.preview_frames < 1:
             raise _Exit(2, "--preview-frames must be at least 1")
+    record_path = None
+    if args.record:  # issue 14
+        record_path = os.path.abspath(os.path.expanduser(args.record))
+        if not os.path.isdir(os.path.dirname(record_path)):
+            raise _Exit(2, f"--record {args.record}: the folder {os.path.dirname(record_path)} does not exist")
 
     start, end = runner.resolve_range(scene, props)
     if args.start is not None:
@@ -231,7 +243,7 @@ def _run(args) -> int:
     try:
         for key, value in handoff.items():
             setattr(props, key, value)
-        runner.simulate(scene, obj, start, end, settings, report=lambda m: print(m, flush=True))
+        summary = runner.simulate(scene, obj, start, end, settings, report=lambda m: print(m, flush=True))
     except InvalidRange as ex:
         _restore(props, kept)
         raise _Exit(2, str(ex)) from None
@@ -256,10 +268,51 @@ def _run(args) -> int:
         from . import preview
         try:
             preview.render_contact_sheet(scene, obj, preview_path, frames=args.preview_frames,
+                                         resolution=tuple(args.preview_resolution),
                                          report=lambda m: print(m, flush=True))
         except (StuntDoubleError, OSError, RuntimeError) as ex:
             raise _Exit(1, f"rendering the preview {preview_path} failed: {str(ex).strip()}") from None
+    if record_path is not None:  # issue 14
+        _write_record(record_path, obj, summary, output, preview_path)
     return 0
+
+
+def _plain(value):
+    """JSON for ID-property arrays and groups nested in the bake's metadata."""
+    if hasattr(value, "to_list"):
+        return value.to_list()
+    if hasattr(value, "to_dict"):
+        return value.to_dict()
+    return float(value)
+
+
+def _write_record(path: str, obj, summary, output: str, preview_path: str | None) -> None:
+    """The run as JSON: the bake's own metadata, its keyframe fingerprint and the versions used."""
+    import json
+
+    import mujoco
+    import numpy
+
+    from . import action_io
+
+    action = bpy.data.actions[summary.action_name]
+    meta = action.get("stunt_double")
+    record = {
+        "armature": obj.name, "frame_start": summary.frame_start, "frame_end": summary.frame_end,
+        "mean_error_mm": summary.mean_error_mm, "max_error_mm": summary.max_error_mm,
+        "foot_penetration_mm": summary.foot_penetration_mm, "seconds": summary.seconds,
+        "action": summary.action_name, "report": summary.report,
+        "bake_sha256": action_io.action_fingerprint(action),
+        "meta": meta.to_dict() if hasattr(meta, "to_dict") else {},
+        "output": output, "preview": preview_path,
+        "versions": {"stunt_double": runner.VERSION, "blender": bpy.app.version_string,
+                     "mujoco": mujoco.__version__, "numpy": numpy.__version__},
+    }
+    try:
+        with open(path, "w", encoding="utf-8") as fh:
+            json.dump(record, fh, indent=1, sort_keys=True, default=_plain)
+    except OSError as ex:
+        raise _Exit(1, f"writing the record {path} failed: {ex}") from None
 
 
 def main(argv: list[str]) -> int:

@@ -1,0 +1,209 @@
+"""Runs the jobs on Dask: a local cluster (one worker process per core) or an existing scheduler."""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import dask  # noqa: F401  (ImportError here: the batch extra is missing)
+
+from . import hashing, report, task
+from .manifest import Job
+
+
+def _versions() -> dict:
+    import dask
+    import distributed
+
+    return {"dask": dask.__version__, "distributed": distributed.__version__,
+            "python": platform.python_version()}
+
+
+class Progress:
+    """Counts, throughput and ETA; one line redrawn on a terminal, a line per change otherwise."""
+
+    def __init__(self, total: int, skipped: int, stream) -> None:
+        self.total, self.skipped, self.stream = total, skipped, stream
+        self.done = self.failed = self.running = 0
+        self.started = time.perf_counter()
+        self.tty = hasattr(stream, "isatty") and stream.isatty()
+        self._last = None
+
+    def line(self) -> str:
+        finished = self.done + self.failed
+        todo = self.total - self.skipped
+        elapsed = time.perf_counter() - self.started
+        rate = finished / elapsed * 60 if elapsed > 0 and finished else 0.0
+        eta = (todo - finished) / (rate / 60) if rate else None
+        width = 24
+        fill = int(width * finished / todo) if todo else width
+        bar = "#" * fill + "-" * (width - fill)
+        eta_txt = f"{eta:.0f} s" if eta is not None else "?"
+        return (f"[{bar}] {finished}/{todo}  done {self.done}  failed {self.failed}  running {self.running}  "
+                f"skipped {self.skipped}  {rate:.1f} jobs/min  ETA {eta_txt}")
+
+    def show(self, force: bool = False) -> None:
+        key = (self.done, self.failed, self.running)
+        if self.tty:
+            self.stream.write("\r" + self.line() + "\033[K")
+            self.stream.flush()
+        elif force or key != self._last:
+            print(self.line(), file=self.stream, flush=True)
+        self._last = key
+
+    def say(self, text: str) -> None:
+        if self.tty:
+            self.stream.write("\r\033[K")
+        print(text, file=self.stream, flush=True)
+        self.show(force=True)
+
+
+def _client(workers: int | None, scheduler: str | None, stream):
+    import dask
+    from distributed import Client, LocalCluster
+
+    # A task whose worker dies is run once more, then reported (KilledWorker).
+    dask.config.set({"distributed.scheduler.allowed-failures": 1,
+                     "distributed.scheduler.worker-saturation": 1.0})
+    if scheduler:
+        return Client(scheduler, timeout="30s"), None
+    n = workers or os.cpu_count() or 1
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                           silence_logs=logging.ERROR)
+    return Client(cluster), cluster
+
+
+def _dashboard(client) -> str | None:
+    try:
+        services = client.scheduler_info().get("services", {})
+    except Exception:  # noqa: BLE001 - a link is a nicety
+        return None
+    return client.dashboard_link if "dashboard" in services else None
+
+
+def _failed(job: Job, message: str, attempts: int = 0) -> dict:
+    return {"job": job.id, "kind": job.kind, "status": "failed", "message": message, "exit_code": None,
+            "input": job.input, "outputs": {}, "settings": job.settings, "import_settings": job.import_settings,
+            "range": [job.start, job.end], "armatures": [], "attempts": attempts, "wall_time_s": 0.0}
+
+
+def _reusable(out: Path, job: Job, digest: str) -> dict | None:
+    """The previous record when it is a success for the same content hash whose outputs still exist."""
+    rec = report.read_record(out, job.id)
+    if not rec or rec.get("status") != "ok" or rec.get("content_hash") != digest:
+        return None
+    outs = rec.get("outputs", {})
+    paths = [p for p in (outs.get("blend"), outs.get("clip"), *outs.get("previews", [])) if p]
+    return rec if all(Path(p).is_file() for p in paths) else None
+
+
+def run(jobs: list[Job], out: Path, *, workers: int | None = None, scheduler: str | None = None,
+        blender: str | None = None, python: str | None = None, force: bool = False, stream=None,
+        title: str = "Stunt Double batch") -> dict:
+    """Run (or skip) every job; write records, ``summary.csv`` and ``summary.html`` into ``out``.
+
+    Returns ``{"ok": n, "failed": n, "skipped": n, "seconds": s, "records": {...}}``.
+    """
+    stream = stream or sys.stdout
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    source = hashing.addon_source()
+    identity = {"stunt_double": hashing.stunt_double_version(source), "sources": hashing.source_digest(source),
+                "batch": hashing.file_sha256(task.BLENDER_TASK),
+                "engine": hashing.engine_identity(blender, python)}
+    versions = _versions()
+    ctx = {"out_dir": str(out), "blender": blender, "python": python,
+           "addon_path": str(source) if source is not None else None}
+
+    records: dict[str, dict] = {}
+    statuses: dict[str, str] = {}
+    todo: list[tuple[Job, str]] = []
+    for job in jobs:
+        if not Path(job.input).is_file():
+            records[job.id] = _failed(job, f"the input {job.input} does not exist")
+            statuses[job.id] = "failed"
+            report.write_record(out, records[job.id])
+            continue
+        digest = hashing.job_hash(job, identity)
+        prev = None if force else _reusable(out, job, digest)
+        if prev is not None:
+            records[job.id], statuses[job.id] = prev, "skipped"
+        else:
+            todo.append((job, digest))
+
+    progress = Progress(len(jobs), sum(1 for s in statuses.values() if s == "skipped"), stream)
+    progress.failed = sum(1 for s in statuses.values() if s == "failed")
+    started = time.perf_counter()
+    if todo:
+        client, cluster = _client(workers, scheduler, stream)
+        try:
+            where = scheduler or f"a local cluster of {len(client.scheduler_info()['workers'])} workers"
+            print(f"stunt-double batch: {len(todo)} job(s) to run on {where}, "
+                  f"{progress.skipped} unchanged job(s) skipped", file=stream, flush=True)
+            link = _dashboard(client)
+            if link:
+                print(f"Dask dashboard: {link}", file=stream, flush=True)
+            futures = {}
+            for job, digest in todo:
+                fut = client.submit(task.run_job, job, ctx, key=f"stunt-double-{job.id}-{digest[:12]}", pure=False)
+                futures[fut] = (job, digest)
+            pending = dict(futures)
+            progress.show(force=True)
+            while pending:
+                for fut in [f for f in pending if f.done()]:
+                    job, digest = pending.pop(fut)
+                    try:
+                        rec = fut.result()
+                    except Exception as ex:  # noqa: BLE001 - KilledWorker and anything else: reported, not fatal
+                        rec = _failed(job, f"{type(ex).__name__}: {ex}", attempts=2)
+                    rec.update(content_hash=digest, versions={**versions, **_run_versions(rec)})
+                    report.write_record(out, rec)
+                    records[job.id], statuses[job.id] = rec, rec["status"]
+                    progress.running = max(progress.running - 1, 0)
+                    if rec["status"] == "ok":
+                        progress.done += 1
+                        progress.say(f"ok      {job.id} ({rec['wall_time_s']:.1f} s"
+                                     + (f", {rec['attempts']} attempts)" if rec["attempts"] > 1 else ")"))
+                    else:
+                        progress.failed += 1
+                        progress.say(f"FAILED  {job.id}: {rec['message']}")
+                if not pending:
+                    break
+                try:
+                    keys = {k for ks in client.processing().values() for k in ks}
+                    progress.running = sum(1 for f in pending if f.key in keys)
+                except Exception:  # noqa: BLE001 - the count is a nicety
+                    progress.running = 0
+                progress.show()
+                time.sleep(0.25)
+            progress.running = 0
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    seconds = time.perf_counter() - started
+
+    rows = [report.row(records[j.id], statuses[j.id]) for j in jobs]
+    report.write_csv(out / "summary.csv", rows)
+    counts = {s: sum(1 for v in statuses.values() if v == s) for s in ("ok", "failed", "skipped")}
+    ran = counts["ok"] + counts["failed"]
+    rate = ran / seconds * 60 if seconds > 0 and ran else 0.0
+    totals = (f"{len(jobs)} jobs: {counts['ok']} baked, {counts['failed']} failed, {counts['skipped']} unchanged "
+              f"(skipped); {seconds:.1f} s, {rate:.1f} jobs/min")
+    report.write_html(out / "summary.html", rows, records, title, totals)
+    if stream is not None and progress.tty:
+        stream.write("\n")
+    print(f"stunt-double batch: {totals}", file=stream, flush=True)
+    print(f"stunt-double batch: summary {out / 'summary.csv'} and {out / 'summary.html'}", file=stream, flush=True)
+    (out / "batch.json").write_text(json.dumps({"counts": counts, "seconds": seconds, "jobs_per_min": rate,
+                                                "identity": identity, "versions": versions}, indent=1))
+    return {**counts, "seconds": seconds, "jobs_per_min": rate, "records": records, "statuses": statuses}
+
+
+def _run_versions(rec: dict) -> dict:
+    runs = rec.get("armatures") or []
+    return dict(runs[0].get("versions", {})) if runs else {}
