@@ -43,6 +43,15 @@ $(VENV)/bpy50/.ready:
 
 venv: $(VENV)/bpy42/.ready $(VENV)/bpy50/.ready
 
+# issue 14: dask for `stunt-double batch`, in its own venv; tests/test_batch.py puts its site-packages on the
+# batch processes' path (both bpy venvs are Python 3.11, like this one).
+DASK := 2026.8.0
+$(VENV)/batch/.ready:
+	$(PYTHON) -m venv $(VENV)/batch && $(VENV)/batch/bin/python -m pip install --quiet --disable-pip-version-check "dask[distributed]==$(DASK)"
+	touch $@
+
+test-42 test-50: $(VENV)/batch/.ready
+
 dist/.built: $(VENV)/bpy50/.ready $(SOURCES)
 	$(PY50) tools/build_extension.py --blender-python $(PY50) --output-dir dist
 	touch $@

@@ -1,0 +1,353 @@
+"""Batch bakes on Dask (issue 14): ``python -m stunt_double_batch batch`` on a real local cluster of 2
+workers and on a separately started ``dask scheduler`` / ``dask worker`` pair.
+
+The manifest mixes a shot made here (a .blend), library clips cut from the shared Bandai clips to 24
+frames, a shot naming a missing armature and a job with a bad setting. While it runs, the test kills one
+job's Blender process (SIGKILL): that job must be retried and complete. Checked: every output opens, the
+shot's bake is bit-identical to the single-shot CLI in this process, two jobs of the same clip bake
+bit-identically on whichever workers ran them (and on the separate worker), the failures carry their
+message while the rest complete, the summary lists every job, and a rerun skips the unchanged jobs.
+
+dask comes from ``.venv/batch`` (``make test`` builds it; ``STUNT_DOUBLE_BATCH_SITE`` overrides), put on
+the path of the batch's own processes only, so this test process stays as it is.
+"""
+from __future__ import annotations
+
+import csv
+import importlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import zipfile
+from pathlib import Path
+
+import bpy
+import pytest
+from conftest import DIST, REPO
+
+import blender_env
+
+CLIP_FRAMES = 24
+SETTINGS = {"blend_in": 3, "blend_out": 3, "recover_frames": 4}
+VICTIM = "walks/walk_normal_001"  # its first Blender process is killed mid-run
+
+
+def _batch_site() -> Path | None:
+    if os.environ.get("STUNT_DOUBLE_BATCH_SITE"):
+        return Path(os.environ["STUNT_DOUBLE_BATCH_SITE"])
+    found = sorted((REPO / ".venv" / "batch" / "lib").glob("python*/site-packages"))
+    return found[-1] if found else None
+
+
+@pytest.fixture(scope="module")
+def batch_env(tmp_path_factory) -> dict:
+    site = _batch_site()
+    if site is None or not (site / "distributed").is_dir():
+        pytest.fail(f"dask is not installed for the batch tests (looked in {REPO / '.venv' / 'batch'}): "
+                    "run `make test`, which builds .venv/batch, or set STUNT_DOUBLE_BATCH_SITE")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("BLENDER_USER_")}
+    users = tmp_path_factory.mktemp("blender_user")  # a clean Blender user folder: the add-on comes from the tree
+    for var in ("RESOURCES", "CONFIG", "SCRIPTS", "EXTENSIONS", "DATAFILES"):
+        (users / var.lower()).mkdir()
+        env[f"BLENDER_USER_{var}"] = str(users / var.lower())
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO), str(site)])
+    return env
+
+
+def _cut_bvh(src: Path, dst: Path, frames: int) -> Path:
+    head, motion = src.read_text().split("MOTION", 1)
+    lines = motion.strip().splitlines()
+    frame_time = next(ln for ln in lines[:3] if ln.startswith("Frame Time"))
+    data = [ln for ln in lines if ln and ln[0] in "-0123456789."][:frames]
+    dst.write_text(f"{head}MOTION\nFrames: {frames}\n{frame_time}\n" + "\n".join(data) + "\n")
+    return dst
+
+
+def _import(path: Path):
+    bpy.ops.import_anim.bvh(filepath=str(path), global_scale=0.01, update_scene_fps=True,
+                            update_scene_duration=True)
+    return bpy.context.object
+
+
+def _write_manifest(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory, shared_data):
+    """Clips, a shot .blend (armature 'Hero', frames 2-20) and the manifest."""
+    root = tmp_path_factory.mktemp("batch")
+    bandai = shared_data / "bvh" / "bandai_namco_dataset1"
+    clips = root / "clips"
+    clips.mkdir()
+    for name in ("walk_normal_001", "run_active_001"):
+        _cut_bvh(bandai / f"dataset-1_{name}.bvh", clips / f"{name}.bvh", CLIP_FRAMES)
+    solo = root / "solo"
+    solo.mkdir()
+    _cut_bvh(bandai / "dataset-1_walk_normal_001.bvh", solo / "walk_normal_001.bvh", CLIP_FRAMES)
+
+    bpy.ops.wm.read_homefile(use_empty=True)
+    hero = _import(bandai / "dataset-1_kick_normal_001.bvh")
+    hero.name = "Hero"
+    shot = root / "shot.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(shot))
+    defaults = "\n".join(f"{k} = {v}" for k, v in SETTINGS.items())
+    manifest = _write_manifest(root / "shots.toml", f"""
+[defaults]
+{defaults}
+
+[[shot]]
+name = "hero"
+blend = "shot.blend"
+armatures = ["Hero"]
+start = 2
+end = 20
+joint_strength = 0.8
+
+[[shot]]
+name = "missing_armature"
+blend = "shot.blend"
+armatures = ["Nobody"]
+
+[[library]]
+name = "walks"
+clips = "clips"
+scale = 0.01
+
+[[library]]
+name = "again"
+clips = "solo/*.bvh"
+scale = 0.01
+
+[[library]]
+name = "bad_setting"
+clips = "solo/*.bvh"
+scale = 0.01
+settling_time = 99.0
+""")
+    return {"root": root, "manifest": manifest, "shot": shot, "out": root / "out", "clips": clips}
+
+
+def _batch(env, *args, **popen) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "stunt_double_batch", "batch", *map(str, args)], env=env,
+                            cwd=str(REPO), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **popen)
+
+
+def _kill_first_attempt(proc: subprocess.Popen, pidfile: Path, limit: float = 300.0) -> int:
+    """SIGKILL the victim job's first Blender process as soon as it has started."""
+    deadline = time.monotonic() + limit
+    while time.monotonic() < deadline and proc.poll() is None:
+        if pidfile.is_file() and pidfile.read_text().strip():
+            pid = int(pidfile.read_text())
+            os.kill(pid, signal.SIGKILL)
+            return pid
+        time.sleep(0.02)
+    raise AssertionError(f"{pidfile} never appeared; batch output:\n{proc.communicate()[0]}")
+
+
+@pytest.fixture(scope="module")
+def first_run(workspace, batch_env):
+    out = workspace["out"]
+    proc = _batch(batch_env, workspace["manifest"], "--workers", "2", "--out", out)
+    killed = _kill_first_attempt(proc, out / "jobs" / VICTIM / "attempt-1.pid")
+    stdout, _ = proc.communicate(timeout=900)
+    print(stdout)
+    records = {p.parent.relative_to(out / "jobs").as_posix(): json.loads(p.read_text())
+               for p in (out / "jobs").rglob("record.json")}
+    return {"code": proc.returncode, "stdout": stdout, "records": records, "killed": killed}
+
+
+OK_JOBS = {"hero", "walks/walk_normal_001", "walks/run_active_001", "again/walk_normal_001"}
+FAILED_JOBS = {"missing_armature", "bad_setting/walk_normal_001"}
+
+
+def test_batch_reports_failures_and_completes_the_rest(first_run):
+    assert first_run["code"] == 1, first_run["stdout"]  # some job failed, the batch still finished
+    recs = first_run["records"]
+    assert set(recs) == OK_JOBS | FAILED_JOBS
+    assert {j for j, r in recs.items() if r["status"] == "ok"} == OK_JOBS, first_run["stdout"]
+    assert "armature 'Nobody' not found" in recs["missing_armature"]["message"]
+    assert "settling_time" in recs["bad_setting/walk_normal_001"]["message"]
+    assert recs["missing_armature"]["attempts"] == 1  # a bad input is not a crash: no retry
+    assert "local cluster of 2 workers" in first_run["stdout"]
+    assert "FAILED  missing_armature: armature 'Nobody' not found" in first_run["stdout"]
+    assert "done 4  failed 2  running 0" in first_run["stdout"]
+    workers = {r["worker"] for r in recs.values() if r.get("worker")}
+    assert len(workers) == 2, workers  # both workers took jobs
+
+
+def test_killed_job_is_retried_and_completes(first_run, workspace):
+    rec = first_run["records"][VICTIM]
+    assert rec["status"] == "ok" and rec["attempts"] == 2, rec
+    first_log = (workspace["out"] / "jobs" / VICTIM / "attempt-1.log")
+    assert first_log.is_file()
+    assert int((workspace["out"] / "jobs" / VICTIM / "attempt-1.pid").read_text()) == first_run["killed"]
+    assert f"ok      {VICTIM} (" in first_run["stdout"] and "2 attempts" in first_run["stdout"]
+
+
+def test_records_hold_settings_figures_and_versions(first_run):
+    rec = first_run["records"]["hero"]
+    assert rec["settings"] == {**SETTINGS, "joint_strength": 0.8}
+    assert rec["range"] == [2, 20]
+    (run,) = rec["armatures"]
+    assert run["armature"] == "Hero" and (run["frame_start"], run["frame_end"]) == (2, 20)
+    assert 0 < run["mean_error_mm"] <= run["max_error_mm"] < 200
+    assert run["meta"]["settings"]["joint_strength"] == pytest.approx(0.8)
+    assert run["meta"]["settings"]["recover_frames"] == pytest.approx(4)
+    assert isinstance(run["meta"]["glitch_frames"], list)
+    assert rec["versions"]["blender"] == bpy.app.version_string
+    assert rec["versions"]["dask"] and rec["versions"]["mujoco"] and rec["versions"]["stunt_double"] == "0.1.0"
+    assert len(rec["content_hash"]) == 64 and rec["wall_time_s"] > 0
+    for r in first_run["records"].values():
+        if r["status"] == "ok":
+            for png in r["outputs"]["previews"]:
+                assert Path(png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_shot_bake_is_bit_identical_to_the_single_shot_cli(first_run, workspace, addon, tmp_path, capsys):
+    rec = first_run["records"]["hero"]
+    baked = Path(rec["outputs"]["blend"])
+    assert baked == workspace["out"] / "jobs" / "hero" / "shot.blend"  # under --out, the input untouched
+    action_io = importlib.import_module(addon.__name__ + ".addon.action_io")
+    cli = importlib.import_module(addon.__name__ + ".addon.cli")
+
+    bpy.ops.wm.open_mainfile(filepath=str(baked))  # the output opens and holds the recorded bake
+    action = bpy.data.actions[rec["armatures"][0]["action"]]
+    assert action_io.action_fingerprint(action) == rec["armatures"][0]["bake_sha256"]
+
+    bpy.ops.wm.open_mainfile(filepath=str(workspace["shot"]))
+    assert not any(a.get("stunt_double") for a in bpy.data.actions)  # the input was never written
+    code = cli.main(["simulate", "--armature", "Hero", "--start", "2", "--end", "20", "--blend-in", "3",
+                     "--blend-out", "3", "--recover-frames", "4", "--joint-strength", "0.8",
+                     "--output", str(tmp_path / "cli.blend")])
+    assert code == 0, capsys.readouterr().err
+    single = bpy.data.actions["Hero_StuntDouble"]
+    assert action_io.action_fingerprint(single) == rec["armatures"][0]["bake_sha256"]
+
+
+def test_library_clips_come_back_as_bvh_with_the_same_skeleton(first_run, workspace):
+    for job in ("walks/walk_normal_001", "walks/run_active_001"):
+        rec = first_run["records"][job]
+        out = Path(rec["outputs"]["clip"])
+        assert out.suffix == ".bvh" and rec["outputs"]["blend"] is None
+        assert not list(out.parent.glob("*.blend"))  # the .blend was not asked for
+        src = workspace["clips"] / out.name
+        text = out.read_text()
+        assert f"Frames: {CLIP_FRAMES}\n" in text
+        assert "Frame Time: 0.033333" in text  # 30 fps, as the clip
+        joints = [ln.split()[1] for ln in text.splitlines() if ln.strip().startswith(("ROOT", "JOINT"))]
+        assert joints == [ln.split()[1] for ln in src.read_text().splitlines()
+                          if ln.strip().startswith(("ROOT", "JOINT"))]
+        bpy.ops.wm.read_homefile(use_empty=True)
+        obj = _import(out)  # it opens, and plays the simulated motion
+        assert [b.name for b in obj.data.bones] == joints[:len(obj.data.bones)]
+        assert obj.animation_data.action.frame_range[1] == pytest.approx(CLIP_FRAMES)
+
+
+def test_same_job_bakes_bit_identically_on_any_worker(first_run, workspace):
+    a, b = first_run["records"]["walks/walk_normal_001"], first_run["records"]["again/walk_normal_001"]
+    assert a["armatures"][0]["bake_sha256"] == b["armatures"][0]["bake_sha256"]
+    assert Path(a["outputs"]["clip"]).read_bytes() == Path(b["outputs"]["clip"]).read_bytes()
+    assert a["armatures"][0]["bake_sha256"] != first_run["records"]["walks/run_active_001"]["armatures"][0][
+        "bake_sha256"]
+
+
+def test_summary_lists_every_job(first_run, workspace):
+    out = workspace["out"]
+    with open(out / "summary.csv", newline="") as fh:
+        rows = {r["job"]: r for r in csv.DictReader(fh)}
+    assert set(rows) == OK_JOBS | FAILED_JOBS
+    assert rows["missing_armature"]["status"] == "failed" and "Nobody" in rows["missing_armature"]["message"]
+    assert float(rows["hero"]["mean_error_mm"]) > 0
+    html = (out / "summary.html").read_text()
+    assert all(job in html for job in rows)
+    assert html.count("data:image/png;base64,") == len(OK_JOBS)  # one contact sheet per baked job, inlined
+    assert "src=\"http" not in html and "<link" not in html
+
+
+def test_rerun_skips_unchanged_jobs(first_run, workspace, batch_env):
+    out = workspace["out"]
+    before = {j: (out / "jobs" / j / "record.json").read_text() for j in OK_JOBS}
+    proc = _batch(batch_env, workspace["manifest"], "--workers", "2", "--out", out)
+    stdout, _ = proc.communicate(timeout=600)
+    assert proc.returncode == 1, stdout  # the two failures are tried again and fail again
+    assert f"2 job(s) to run" in stdout and f"{len(OK_JOBS)} unchanged job(s) skipped" in stdout, stdout
+    for job, text in before.items():
+        assert (out / "jobs" / job / "record.json").read_text() == text
+    with open(out / "summary.csv", newline="") as fh:
+        rows = {r["job"]: r["status"] for r in csv.DictReader(fh)}
+    assert rows == {**{j: "skipped" for j in OK_JOBS}, **{j: "failed" for j in FAILED_JOBS}}
+
+
+def test_same_manifest_on_a_separately_started_scheduler(workspace, batch_env, first_run, tmp_path):
+    """A `dask scheduler` and a `dask worker` on localhost; the bake matches the local cluster's."""
+    sched_file = tmp_path / "scheduler.json"
+    common = {"env": batch_env, "stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    scheduler = subprocess.Popen([sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1", "--port", "0",
+                                  "--no-dashboard", "--scheduler-file", str(sched_file)], **common)
+    worker = None
+    try:
+        deadline = time.monotonic() + 120
+        while not sched_file.is_file() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        address = json.loads(sched_file.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        worker = subprocess.Popen([sys.executable, "-m", "dask", "worker", address, "--nthreads", "1",
+                                   "--no-dashboard", "--name", "farm-worker"], **common)
+        manifest = _write_manifest(workspace["root"] / "farm.toml", "[defaults]\n" + "\n".join(
+            f"{k} = {v}" for k, v in SETTINGS.items()) + '\n[[library]]\nname = "again"\nclips = "solo/*.bvh"\n'
+            "scale = 0.01\n")
+        proc = _batch(batch_env, manifest, "--scheduler", address, "--out", tmp_path / "farm")
+        stdout, _ = proc.communicate(timeout=600)
+        assert proc.returncode == 0, stdout
+        assert f"on {address}" in stdout
+        rec = json.loads((tmp_path / "farm" / "jobs" / "again" / "walk_normal_001" / "record.json").read_text())
+        assert rec["status"] == "ok" and rec["worker"] != first_run["records"]["again/walk_normal_001"]["worker"]
+        assert rec["armatures"][0]["bake_sha256"] == \
+            first_run["records"]["again/walk_normal_001"]["armatures"][0]["bake_sha256"]
+    finally:
+        for p in (worker, scheduler):
+            if p is not None:
+                p.terminate()
+                try:
+                    p.wait(timeout=30)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+
+
+def test_bad_manifest_is_refused_before_anything_runs(workspace, batch_env, tmp_path):
+    bad = _write_manifest(tmp_path / "bad.toml", '[[shot]]\nblend = "x.blend"\njoint_strenght = 1\n')
+    proc = _batch(batch_env, bad)
+    stdout, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 2
+    assert "unknown key(s) joint_strenght" in stdout
+    assert not (tmp_path / "bad_batch").exists()
+
+
+def test_content_hash_follows_inputs_settings_and_code(workspace):
+    sys.path.insert(0, str(REPO))
+    from stunt_double_batch import hashing, manifest
+
+    jobs, _ = manifest.load(workspace["manifest"])
+    ident = {"stunt_double": "0.1.0", "sources": hashing.source_digest(REPO), "engine": {}}
+    base = {j.id: hashing.job_hash(j, ident) for j in jobs}
+    assert base == {j.id: hashing.job_hash(j, ident) for j in manifest.load(workspace["manifest"])[0]}
+    hero = next(j for j in jobs if j.id == "hero")
+    hero.settings = {**hero.settings, "joint_strength": 0.7}
+    assert hashing.job_hash(hero, ident) != base["hero"]
+    assert hashing.job_hash(jobs[0], {**ident, "stunt_double": "0.2.0"}) != base[jobs[0].id]
+    assert hashing.job_hash(jobs[0], {**ident, "sources": "0" * 64}) != base[jobs[0].id]
+
+
+def test_batch_package_stays_out_of_the_extension():
+    with zipfile.ZipFile(blender_env.find_extension_zip(DIST)) as zf:
+        names = zf.namelist()
+    assert not any(n.startswith("stunt_double_batch/") or "dask" in n for n in names)
+    assert "addon/cli.py" in names
+    source = (REPO / "stunt_double_batch").rglob("*.py")
+    offenders = [p.name for p in source if p.name != "blender_task.py" and "import bpy" in p.read_text()]
+    assert not offenders  # bpy only inside the Blender process
