@@ -65,8 +65,10 @@ def _import_clip(bpy, spec):
     elif fmt == "fbx":
         bpy.ops.import_scene.fbx(filepath=path, global_scale=imp.get("scale", 1.0), **axes)
     else:
-        if "fps" in imp:
-            scene.render.fps, scene.render.fps_base = _fps(imp["fps"])
+        # glTF keys are in seconds: sample them at the clip's own key rate unless fps is given.
+        fps = imp.get("fps") or gltf_key_rate(path)
+        if fps:
+            scene.render.fps, scene.render.fps_base = _fps(fps)
         bpy.ops.import_scene.gltf(filepath=path)
     new = [o for o in bpy.data.objects if o not in before]
     armatures = [o for o in new if o.type == 'ARMATURE']
@@ -80,6 +82,37 @@ def _import_clip(bpy, spec):
     lo, hi = ad.action.frame_range
     scene.frame_start, scene.frame_end = int(round(lo)), int(round(hi))
     return obj
+
+
+def gltf_json(path: str) -> dict:
+    """The JSON of a .gltf or the JSON chunk of a .glb."""
+    import struct
+
+    with open(path, "rb") as fh:
+        data = fh.read()
+    if data[:4] == b"glTF":
+        length, kind = struct.unpack_from("<I4s", data, 12)
+        if kind != b"JSON":
+            raise RuntimeError(f"{os.path.basename(path)}: the GLB does not start with its JSON chunk")
+        return json.loads(data[20:20 + length])
+    return json.loads(data)
+
+
+def gltf_key_rate(path: str):
+    """Keys per second of the first animation (its densest sampler: count - 1 over its span), or None.
+
+    Exporters drop the keys of channels that do not move, so the sampler with the most keys tells the rate.
+    """
+    doc = gltf_json(path)
+    try:
+        inputs = [doc["accessors"][s["input"]] for s in doc["animations"][0]["samplers"]]
+    except (KeyError, IndexError):
+        return None
+    acc = max(inputs, key=lambda a: a.get("count", 0), default=None)
+    if acc is None or acc.get("count", 0) < 2 or "max" not in acc:
+        return None
+    span = float(acc["max"][0]) - float(acc["min"][0])
+    return round((acc["count"] - 1) / span, 3) if span > 0 else None
 
 
 def _fps(fps: float):

@@ -147,6 +147,8 @@ def run(jobs: list[Job], out: Path, *, workers: int | None = None, scheduler: st
             link = _dashboard(client)
             if link:
                 print(f"Dask dashboard: {link}", file=stream, flush=True)
+            started_jobs: set[str] = set()
+            client.subscribe_topic(task.EVENT_TOPIC, lambda event: started_jobs.add(event[1]["job"]))
             futures = {}
             for job, digest in todo:
                 fut = client.submit(task.run_job, job, ctx, key=f"stunt-double-{job.id}-{digest[:12]}", pure=False)
@@ -163,7 +165,7 @@ def run(jobs: list[Job], out: Path, *, workers: int | None = None, scheduler: st
                     rec.update(content_hash=digest, versions={**versions, **_run_versions(rec)})
                     report.write_record(out, rec)
                     records[job.id], statuses[job.id] = rec, rec["status"]
-                    progress.running = max(progress.running - 1, 0)
+                    progress.running = sum(1 for j, _ in pending.values() if j.id in started_jobs)
                     if rec["status"] == "ok":
                         progress.done += 1
                         progress.say(f"ok      {job.id} ({rec['wall_time_s']:.1f} s"
@@ -173,11 +175,7 @@ def run(jobs: list[Job], out: Path, *, workers: int | None = None, scheduler: st
                         progress.say(f"FAILED  {job.id}: {rec['message']}")
                 if not pending:
                     break
-                try:
-                    keys = {k for ks in client.processing().values() for k in ks}
-                    progress.running = sum(1 for f in pending if f.key in keys)
-                except Exception:  # noqa: BLE001 - the count is a nicety
-                    progress.running = 0
+                progress.running = sum(1 for job, _ in pending.values() if job.id in started_jobs)
                 progress.show()
                 time.sleep(0.25)
             progress.running = 0

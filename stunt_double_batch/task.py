@@ -29,6 +29,7 @@ from .manifest import Job
 BLENDER_TASK = Path(__file__).resolve().with_name("blender_task.py")
 ERROR_PREFIX = "stunt_double: error: "
 MAX_ATTEMPTS = 2
+EVENT_TOPIC = "stunt-double-started"
 # One task per core: keep numpy's BLAS to one thread too, on every worker alike.
 THREAD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
@@ -128,6 +129,15 @@ def run_job(job: Job, ctx: dict) -> dict:
     """Run ``job`` to completion on this worker and return its record (never raises for a failed bake)."""
     started = time.time()
     t0 = time.perf_counter()
+    worker = None
+    try:  # tells the client's progress line that this job is running now
+        from distributed import get_worker
+
+        w = get_worker()
+        worker = w.address
+        w.log_event(EVENT_TOPIC, {"job": job.id})
+    except (ImportError, ValueError):
+        pass
     job_dir = Path(ctx["out_dir"]) / "jobs" / job.id
     job_dir.mkdir(parents=True, exist_ok=True)
     for old in job_dir.glob("*"):
@@ -157,13 +167,6 @@ def run_job(job: Job, ctx: dict) -> dict:
     if code == 0 and job.clip_output and not Path(job.clip_output).is_file():
         code, message = 1, f"the clip {job.clip_output} was not written"
     previews = sorted(str(p) for p in job_dir.glob("preview-*.png"))
-    worker = None
-    try:
-        from distributed import get_worker
-
-        worker = get_worker().address
-    except (ImportError, ValueError):
-        pass
     return {
         "job": job.id, "kind": job.kind, "status": "ok" if code == 0 else "failed", "message": message,
         "exit_code": code, "input": job.input,
