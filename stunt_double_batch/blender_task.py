@@ -131,6 +131,7 @@ def _export_clip(bpy, spec, obj):
         bpy.ops.export_anim.bvh(filepath=path, frame_start=scene.frame_start, frame_end=scene.frame_end,
                                 global_scale=1.0 / imp.get("scale", 1.0), rotate_mode='NATIVE',
                                 root_transform_only=False)
+        bvh_to_clip_axes(path, imp.get("forward_axis", "-Z").upper(), imp.get("up_axis", "Y").upper())
     elif fmt == "fbx":
         bpy.ops.export_scene.fbx(filepath=path, use_selection=True, object_types={'ARMATURE'},
                                  global_scale=1.0 / imp.get("scale", 1.0), bake_anim=True,
@@ -140,6 +141,64 @@ def _export_clip(bpy, spec, obj):
         bpy.ops.export_scene.gltf(filepath=path, export_format='GLB' if path.lower().endswith(".glb")
                                   else 'GLTF_SEPARATE', use_selection=True, export_animations=True,
                                   export_animation_mode='SCENE', export_frame_range=True)
+
+
+def bvh_to_clip_axes(path: str, forward: str, up: str) -> None:
+    """Rewrite a BVH that Blender exported (Z up) in the clip's own axes, undoing the importer's conversion.
+
+    The importer maps the clip into Blender by C = axis_conversion(forward, up); here every offset and root
+    position becomes C^T p and every joint rotation C^T R C, written back in the joint's own channel order.
+    """
+    from math import degrees, radians
+
+    from bpy_extras.io_utils import axis_conversion
+    from mathutils import Euler, Vector
+
+    c = axis_conversion(from_forward=forward, from_up=up).to_3x3()
+    if c == c.Identity(3):
+        return
+    ci = c.transposed()
+    with open(path, encoding="utf-8") as fh:
+        lines = fh.read().splitlines()
+    out, channels, motion = [], [], False
+    for line in lines:
+        words = line.split()
+        if not motion and words and words[0] == "OFFSET":
+            v = ci @ Vector([float(w) for w in words[1:4]])
+            indent = line[:len(line) - len(line.lstrip())]
+            out.append(f"{indent}OFFSET {v.x:.6f} {v.y:.6f} {v.z:.6f}")
+            continue
+        if not motion and words and words[0] == "CHANNELS":
+            channels.append(words[2:])
+        if words and words[0] == "Frame" and words[1].startswith("Time"):
+            motion = True
+            out.append(line)
+            previous = [None] * len(channels)
+            continue
+        if not motion or not words or words[0].startswith("Frames"):
+            out.append(line)
+            continue
+        values, i, new = [float(w) for w in words], 0, []
+        for j, chans in enumerate(channels):
+            vals = dict(zip(chans, values[i:i + len(chans)]))
+            i += len(chans)
+            pos = [n for n in chans if n.endswith("position")]
+            rot = [n for n in chans if n.endswith("rotation")]
+            p = ci @ Vector([vals.get(a + "position", 0.0) for a in "XYZ"])
+            order = "".join(n[0] for n in rot)[::-1]  # BVH lists the outermost rotation first
+            r = Euler([radians(vals[a + "rotation"]) for a in "XYZ" if a + "rotation" in vals] if len(rot) == 3
+                      else (0.0, 0.0, 0.0), order if len(rot) == 3 else "XYZ")
+            m = ci @ r.to_matrix() @ c
+            e = m.to_euler(order, previous[j]) if previous[j] is not None else m.to_euler(order)
+            previous[j] = e
+            for n in chans:
+                if n in pos:
+                    new.append(p["XYZ".index(n[0])])
+                else:
+                    new.append(degrees(e["XYZ".index(n[0])]))
+        out.append(" ".join(f"{v:.6f}" for v in new))
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.write("\n".join(out) + "\n")
 
 
 def main() -> int:

@@ -90,6 +90,14 @@ def workspace(tmp_path_factory, shared_data):
     solo.mkdir()
     _cut_bvh(bandai / "dataset-1_walk_normal_001.bvh", solo / "walk_normal_001.bvh", CLIP_FRAMES)
 
+    gl = root / "gl"
+    gl.mkdir()
+    bpy.ops.wm.read_homefile(use_empty=True)
+    walk = _import(solo / "walk_normal_001.bvh")
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = (int(f) for f in walk.animation_data.action.frame_range)
+    bpy.ops.export_scene.gltf(filepath=str(gl / "walk.glb"), export_format='GLB', export_animations=True)
+
     bpy.ops.wm.read_homefile(use_empty=True)
     hero = _import(bandai / "dataset-1_kick_normal_001.bvh")
     hero.name = "Hero"
@@ -122,6 +130,10 @@ scale = 0.01
 name = "again"
 clips = "solo/*.bvh"
 scale = 0.01
+
+[[library]]
+name = "gltf"
+clips = "gl/*.glb"
 
 [[library]]
 name = "bad_setting"
@@ -161,7 +173,7 @@ def first_run(workspace, batch_env):
     return {"code": proc.returncode, "stdout": stdout, "records": records, "killed": killed}
 
 
-OK_JOBS = {"hero", "walks/walk_normal_001", "walks/run_active_001", "again/walk_normal_001"}
+OK_JOBS = {"hero", "walks/walk_normal_001", "walks/run_active_001", "again/walk_normal_001", "gltf/walk"}
 FAILED_JOBS = {"missing_armature", "bad_setting/walk_normal_001"}
 
 
@@ -175,7 +187,7 @@ def test_batch_reports_failures_and_completes_the_rest(first_run):
     assert recs["missing_armature"]["attempts"] == 1  # a bad input is not a crash: no retry
     assert "local cluster of 2 workers" in first_run["stdout"]
     assert "FAILED  missing_armature: armature 'Nobody' not found" in first_run["stdout"]
-    assert "done 4  failed 2  running 0" in first_run["stdout"]
+    assert f"done {len(OK_JOBS)}  failed 2  running 0" in first_run["stdout"]
     workers = {r["worker"] for r in recs.values() if r.get("worker")}
     assert len(workers) == 2, workers  # both workers took jobs
 
@@ -242,10 +254,56 @@ def test_library_clips_come_back_as_bvh_with_the_same_skeleton(first_run, worksp
         joints = [ln.split()[1] for ln in text.splitlines() if ln.strip().startswith(("ROOT", "JOINT"))]
         assert joints == [ln.split()[1] for ln in src.read_text().splitlines()
                           if ln.strip().startswith(("ROOT", "JOINT"))]
+        # The clip's own axes and units (Y up, cm): every joint's offset as in the source.
+        assert _offsets(text) == pytest.approx(_offsets(src.read_text()), abs=2e-4)
+        first = [float(v) for v in text.split("Frame Time:")[1].splitlines()[1].split()]
+        orig = [float(v) for v in src.read_text().split("Frame Time:")[1].splitlines()[1].split()]
+        assert first[6:9] == pytest.approx(orig[6:9], abs=1e-3)  # the hips start where the capture does
         bpy.ops.wm.read_homefile(use_empty=True)
         obj = _import(out)  # it opens, and plays the simulated motion
         assert [b.name for b in obj.data.bones] == joints[:len(obj.data.bones)]
         assert obj.animation_data.action.frame_range[1] == pytest.approx(CLIP_FRAMES)
+
+
+def _offsets(text: str) -> list[float]:
+    """The joints' OFFSETs (End Sites left out: Blender gives zero-length end bones a length)."""
+    out, owner = [], None
+    for ln in text.split("MOTION")[0].splitlines():
+        words = ln.split()
+        if words[:1] in (["ROOT"], ["JOINT"], ["End"]):
+            owner = words[0]
+        elif words[:1] == ["OFFSET"] and owner != "End":
+            out += [float(v) for v in words[1:]]
+    return out
+
+
+def _glb(path: Path) -> dict:
+    data = path.read_bytes()
+    length = int.from_bytes(data[12:16], "little")
+    assert data[:4] == b"glTF" and data[16:20] == b"JSON"
+    return json.loads(data[20:20 + length])
+
+
+def _glb_motion(path: Path) -> tuple[list[str], int, float]:
+    """(skin joint names, keys of the densest sampler, its end time in s)."""
+    doc = _glb(path)
+    joints = [doc["nodes"][j]["name"] for j in doc["skins"][0]["joints"]]
+    inputs = [doc["accessors"][s["input"]] for s in doc["animations"][0]["samplers"]]
+    dense = max(inputs, key=lambda a: a["count"])
+    return joints, dense["count"], dense["max"][0]
+
+
+def test_gltf_clip_comes_back_as_gltf_at_its_key_rate(first_run, workspace):
+    rec = first_run["records"]["gltf/walk"]
+    out = Path(rec["outputs"]["clip"])
+    assert out.name == "walk.glb"
+    joints, keys, end = _glb_motion(out)
+    src_joints, src_keys, src_end = _glb_motion(workspace["root"] / "gl" / "walk.glb")
+    assert joints == src_joints
+    assert keys == src_keys == CLIP_FRAMES and end == pytest.approx(src_end, abs=1e-4)  # 30 keys per second
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.ops.import_scene.gltf(filepath=str(out))
+    assert any(o.type == 'ARMATURE' for o in bpy.data.objects)
 
 
 def test_same_job_bakes_bit_identically_on_any_worker(first_run, workspace):
