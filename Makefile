@@ -84,5 +84,10 @@ endif
 bench: $(VENV)/bpy50/.ready dist/.built
 	$(PY50) tools/bench.py --dist dist
 
+# issue 14: batch throughput with 1 and 2 workers and the overhead per job against single-shot processes
+.PHONY: bench-batch
+bench-batch: $(VENV)/bpy50/.ready $(VENV)/batch/.ready
+	$(PY50) tools/bench_batch.py
+
 clean:
 	rm -rf dist wheels out .pytest_cache tests/.pytest_cache

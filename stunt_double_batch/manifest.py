@@ -245,6 +245,12 @@ def load(path: str | os.PathLike, out_dir: str | os.PathLike | None = None) -> t
     dupes = sorted(k for k, v in seen.items() if v > 1)
     if dupes:
         raise ManifestError(f"job names must be unique; repeated: {', '.join(dupes)} (give each a 'name')")
+    outputs: dict[str, str] = {}
+    for job in jobs:
+        for target in (job.output, job.clip_output):
+            if target and outputs.setdefault(target, job.id) != job.id:
+                raise ManifestError(f"jobs {outputs[target]!r} and {job.id!r} would both write {target}: "
+                                    "give one an 'output' or run with --out")
     if not jobs:
         raise ManifestError(f"{path}: the manifest lists no [[shot]] or [[library]]")
     return jobs, out

@@ -125,6 +125,19 @@ def _attempt(cmds: list[list[str]], job_dir: Path, n: int, timeout: float) -> tu
     return code, _last_error(log, code), code < 0 or code not in (1, 2)
 
 
+def release(run: dict) -> dict:
+    """Where the stunt work hands back: the recover window onto the capture (or next motion) and the blend-out."""
+    s = run.get("meta", {}).get("settings", {})
+    end = run["frame_end"]
+    recover = float(s.get("recover_frames", 0.0))
+    out = {"end_target": s.get("end_target", "CAPTURE"), "recover_from_frame": end - recover,
+           "recover_frames": recover, "blend_out_frames": float(s.get("blend_out", 0.0)), "end_frame": end}
+    meta = run.get("meta", {})
+    if "next_action" in meta:
+        out.update(next_action=meta["next_action"], next_frame=meta.get("next_frame"))
+    return out
+
+
 def run_job(job: Job, ctx: dict) -> dict:
     """Run ``job`` to completion on this worker and return its record (never raises for a failed bake)."""
     started = time.time()
@@ -160,7 +173,9 @@ def run_job(job: Job, ctx: dict) -> dict:
             break
     runs = []
     for rec in sorted(job_dir.glob("armature-*.json"), key=lambda p: int(p.stem.split("-")[1])):
-        runs.append(json.loads(rec.read_text(encoding="utf-8")))
+        run = json.loads(rec.read_text(encoding="utf-8"))
+        run["release"] = release(run)
+        runs.append(run)
     expected = len(spec["argv_per_armature"])
     if code == 0 and len(runs) != expected:
         code, message = 1, f"the run ended without writing its record ({len(runs)} of {expected})"

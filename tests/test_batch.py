@@ -211,6 +211,8 @@ def test_records_hold_settings_figures_and_versions(first_run):
     assert run["meta"]["settings"]["joint_strength"] == pytest.approx(0.8)
     assert run["meta"]["settings"]["recover_frames"] == pytest.approx(4)
     assert isinstance(run["meta"]["glitch_frames"], list)
+    assert run["release"] == {"end_target": "CAPTURE", "recover_from_frame": 16.0, "recover_frames": 4.0,
+                              "blend_out_frames": 3.0, "end_frame": 20}
     assert rec["versions"]["blender"] == bpy.app.version_string
     assert rec["versions"]["dask"] and rec["versions"]["mujoco"] and rec["versions"]["stunt_double"] == "0.1.0"
     assert len(rec["content_hash"]) == 64 and rec["wall_time_s"] > 0
@@ -386,14 +388,27 @@ def test_bad_manifest_is_refused_before_anything_runs(workspace, batch_env, tmp_
     assert not (tmp_path / "bad_batch").exists()
 
 
+def test_two_jobs_writing_one_file_are_refused(workspace):
+    sys.path.insert(0, str(REPO))
+    from stunt_double_batch import manifest
+
+    clash = _write_manifest(workspace["root"] / "clash.toml", '[[shot]]\nname = "a"\nblend = "shot.blend"\n'
+                            '[[shot]]\nname = "b"\nblend = "shot.blend"\n')
+    with pytest.raises(manifest.ManifestError, match="would both write .*shot_stunt_double.blend"):
+        manifest.load(clash)
+    jobs, out = manifest.load(clash, workspace["root"] / "elsewhere")  # under --out each has its own folder
+    assert [j.output for j in jobs] == [str(out / "jobs" / n / "shot.blend") for n in ("a", "b")]
+
+
 def test_content_hash_follows_inputs_settings_and_code(workspace):
     sys.path.insert(0, str(REPO))
     from stunt_double_batch import hashing, manifest
 
-    jobs, _ = manifest.load(workspace["manifest"])
+    jobs, _ = manifest.load(workspace["manifest"], workspace["out"])
     ident = {"stunt_double": "0.1.0", "sources": hashing.source_digest(REPO), "engine": {}}
     base = {j.id: hashing.job_hash(j, ident) for j in jobs}
-    assert base == {j.id: hashing.job_hash(j, ident) for j in manifest.load(workspace["manifest"])[0]}
+    assert base == {j.id: hashing.job_hash(j, ident) for j in manifest.load(workspace["manifest"],
+                                                                              workspace["out"])[0]}
     hero = next(j for j in jobs if j.id == "hero")
     hero.settings = {**hero.settings, "joint_strength": 0.7}
     assert hashing.job_hash(hero, ident) != base["hero"]
