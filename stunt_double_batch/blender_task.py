@@ -133,7 +133,8 @@ def _export_clip(bpy, spec, obj):
                                 root_transform_only=False)
         bvh_to_clip_axes(path, imp.get("forward_axis", "-Z").upper(), imp.get("up_axis", "Y").upper())
     elif fmt == "fbx":
-        bpy.ops.export_scene.fbx(filepath=path, use_selection=True, object_types={'ARMATURE'},
+        axes = {k: imp[n].upper() for k, n in (("axis_up", "up_axis"), ("axis_forward", "forward_axis")) if n in imp}
+        bpy.ops.export_scene.fbx(filepath=path, use_selection=True, object_types={'ARMATURE'}, **axes,
                                  global_scale=1.0 / imp.get("scale", 1.0), bake_anim=True,
                                  bake_anim_use_nla_strips=False, bake_anim_use_all_actions=False,
                                  add_leaf_bones=False)

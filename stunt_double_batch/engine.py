@@ -78,11 +78,16 @@ def _client(workers: int | None, scheduler: str | None, stream):
 
 
 def _dashboard(client) -> str | None:
+    """The dashboard's link, if the scheduler serves one (without bokeh it only serves an install hint)."""
     try:
-        services = client.scheduler_info().get("services", {})
+        if "dashboard" not in client.scheduler_info().get("services", {}):
+            return None
+        import importlib.util
+
+        # A plain library function, so a scheduler without this package can run it too.
+        return client.dashboard_link if client.run_on_scheduler(importlib.util.find_spec, "bokeh") else None
     except Exception:  # noqa: BLE001 - a link is a nicety
         return None
-    return client.dashboard_link if "dashboard" in services else None
 
 
 def _failed(job: Job, message: str, attempts: int = 0) -> dict:
@@ -117,7 +122,9 @@ def run(jobs: list[Job], out: Path, *, workers: int | None = None, scheduler: st
                 "engine": hashing.engine_identity(blender, python)}
     versions = _versions()
     ctx = {"out_dir": str(out), "blender": blender, "python": python,
-           "addon_path": str(source) if source is not None else None}
+           "addon_path": str(source) if source is not None else None,
+           # what the client itself runs with, for the variables the Dask nanny changes on its workers
+           "env": {k: os.environ[k] for k in ("MALLOC_TRIM_THRESHOLD_",) if k in os.environ}}
 
     records: dict[str, dict] = {}
     statuses: dict[str, str] = {}
@@ -145,8 +152,8 @@ def run(jobs: list[Job], out: Path, *, workers: int | None = None, scheduler: st
             print(f"stunt-double batch: {len(todo)} job(s) to run on {where}, "
                   f"{progress.skipped} unchanged job(s) skipped", file=stream, flush=True)
             link = _dashboard(client)
-            if link:
-                print(f"Dask dashboard: {link}", file=stream, flush=True)
+            print(f"Dask dashboard: {link}" if link else "Dask dashboard: not available (the scheduler needs bokeh: "
+                  "pip install 'stunt-double[batch]' brings it)", file=stream, flush=True)
             started_jobs: set[str] = set()
             client.subscribe_topic(task.EVENT_TOPIC, lambda event: started_jobs.add(event[1]["job"]))
             futures = {}

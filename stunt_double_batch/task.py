@@ -100,10 +100,14 @@ def _last_error(log: Path, code: int) -> str:
     return f"the Blender process exited with code {code}: {tail[0].strip()}"
 
 
-def _attempt(cmds: list[list[str]], job_dir: Path, n: int, timeout: float) -> tuple[int, str, bool]:
+def _attempt(cmds: list[list[str]], job_dir: Path, n: int, timeout: float,
+             client_env: dict | None = None) -> tuple[int, str, bool]:
     """Run one attempt's processes; (exit code, message, crashed)."""
     log = job_dir / f"attempt-{n}.log"
     env = {**os.environ, **THREAD_ENV}
+    # The Dask nanny sets MALLOC_TRIM_THRESHOLD_ for its worker; inherited, it slows Blender's allocations.
+    env.pop("MALLOC_TRIM_THRESHOLD_", None)
+    env.update(client_env or {})
     deadline = time.monotonic() + timeout if timeout > 0 else None
     with log.open("w", encoding="utf-8") as fh:
         for cmd in cmds:
@@ -168,7 +172,8 @@ def run_job(job: Job, ctx: dict) -> dict:
     attempts, code, message = 0, 1, ""
     for n in range(1, MAX_ATTEMPTS + 1):
         attempts = n
-        code, message, crashed = _attempt(cmds, job_dir, n, float(job.options.get("timeout", 0.0)))
+        code, message, crashed = _attempt(cmds, job_dir, n, float(job.options.get("timeout", 0.0)),
+                                          ctx.get("env"))
         if not crashed:
             break
     runs = []
