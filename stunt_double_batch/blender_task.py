@@ -208,6 +208,11 @@ def main() -> int:
     import bpy
 
     addon = _addon(spec.get("addon_path"))
+    import mujoco
+
+    print(f"Stunt Double batch task: add-on {addon.__name__} ({os.path.dirname(addon.__file__)}), "
+          f"Blender {bpy.app.version_string}, mujoco {mujoco.__version__} ({os.path.dirname(mujoco.__file__)})",
+          flush=True)
     cli = importlib.import_module(addon.__name__ + ".addon.cli")
     os.makedirs(spec["job_dir"], exist_ok=True)
     if spec["kind"] == "shot":

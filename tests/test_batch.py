@@ -43,16 +43,14 @@ def _batch_site() -> Path | None:
 
 
 @pytest.fixture(scope="module")
-def batch_env(tmp_path_factory) -> dict:
+def batch_env() -> dict:
     site = _batch_site()
     if site is None or not (site / "distributed").is_dir():
         pytest.fail(f"dask is not installed for the batch tests (looked in {REPO / '.venv' / 'batch'}): "
                     "run `make test`, which builds .venv/batch, or set STUNT_DOUBLE_BATCH_SITE")
-    env = {k: v for k, v in os.environ.items() if not k.startswith("BLENDER_USER_")}
-    users = tmp_path_factory.mktemp("blender_user")  # a clean Blender user folder: the add-on comes from the tree
-    for var in ("RESOURCES", "CONFIG", "SCRIPTS", "EXTENSIONS", "DATAFILES"):
-        (users / var.lower()).mkdir()
-        env[f"BLENDER_USER_{var}"] = str(users / var.lower())
+    # The Blender user folders of this session go along: the batch's Blender processes use the extension
+    # installed there (and its bundled mujoco-core), as a studio's Blender with Stunt Double installed would.
+    env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(REPO), str(site)])
     return env
 
@@ -201,7 +199,7 @@ def test_killed_job_is_retried_and_completes(first_run, workspace):
     assert f"ok      {VICTIM} (" in first_run["stdout"] and "2 attempts" in first_run["stdout"]
 
 
-def test_records_hold_settings_figures_and_versions(first_run):
+def test_records_hold_settings_figures_and_versions(first_run, addon_module):
     rec = first_run["records"]["hero"]
     assert rec["settings"] == {**SETTINGS, "joint_strength": 0.8}
     assert rec["range"] == [2, 20]
@@ -214,6 +212,9 @@ def test_records_hold_settings_figures_and_versions(first_run):
     assert run["release"] == {"end_target": "CAPTURE", "recover_from_frame": 16.0, "recover_frames": 4.0,
                               "blend_out_frames": 3.0, "end_frame": 20}
     assert rec["versions"]["blender"] == bpy.app.version_string
+    assert rec["versions"]["mujoco"] == importlib.import_module("mujoco").__version__
+    log = Path(rec["outputs"]["log"]).read_text()
+    assert f"add-on {addon_module} (" in log  # the installed extension, not the source tree
     assert rec["versions"]["dask"] and rec["versions"]["mujoco"] and rec["versions"]["stunt_double"] == "0.1.0"
     assert len(rec["content_hash"]) == 64 and rec["wall_time_s"] > 0
     for r in first_run["records"].values():
@@ -344,9 +345,17 @@ def test_rerun_skips_unchanged_jobs(first_run, workspace, batch_env):
 
 
 def test_same_manifest_on_a_separately_started_scheduler(workspace, batch_env, first_run, tmp_path):
-    """A `dask scheduler` and a `dask worker` on localhost; the bake matches the local cluster's."""
+    """A `dask scheduler` and a `dask worker` on localhost; the bake matches the local cluster's.
+
+    This worker's Blender has no Stunt Double installed (empty user folders), so the batch loads the
+    add-on from the source tree beside the batch package, with the venv's mujoco-core.
+    """
     sched_file = tmp_path / "scheduler.json"
-    common = {"env": batch_env, "stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    env = dict(batch_env)
+    for var in ("RESOURCES", "CONFIG", "SCRIPTS", "EXTENSIONS", "DATAFILES"):
+        (tmp_path / "user" / var.lower()).mkdir(parents=True)
+        env[f"BLENDER_USER_{var}"] = str(tmp_path / "user" / var.lower())
+    common = {"env": env, "stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
     scheduler = subprocess.Popen([sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1", "--port", "0",
                                   "--no-dashboard", "--scheduler-file", str(sched_file)], **common)
     worker = None
@@ -366,9 +375,11 @@ def test_same_manifest_on_a_separately_started_scheduler(workspace, batch_env, f
         assert proc.returncode == 0, stdout
         assert f"on {address}" in stdout
         rec = json.loads((tmp_path / "farm" / "jobs" / "again" / "walk_normal_001" / "record.json").read_text())
-        assert rec["status"] == "ok" and rec["worker"] != first_run["records"]["again/walk_normal_001"]["worker"]
-        assert rec["armatures"][0]["bake_sha256"] == \
-            first_run["records"]["again/walk_normal_001"]["armatures"][0]["bake_sha256"]
+        local = first_run["records"]["again/walk_normal_001"]
+        assert rec["status"] == "ok" and rec["worker"] != local["worker"]
+        assert f"add-on stunt_double ({REPO})" in Path(rec["outputs"]["log"]).read_text()
+        if rec["versions"]["mujoco"] == local["versions"]["mujoco"]:  # as in `make test`: the venv's = the bundled
+            assert rec["armatures"][0]["bake_sha256"] == local["armatures"][0]["bake_sha256"]
     finally:
         for p in (worker, scheduler):
             if p is not None:
