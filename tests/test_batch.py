@@ -2,7 +2,8 @@
 workers and on a separately started ``dask scheduler`` / ``dask worker`` pair.
 
 The manifest mixes a shot made here (a .blend), library clips cut from the shared Bandai clips to 24
-frames, a shot naming a missing armature and a job with a bad setting. While it runs, the test kills one
+frames (BVH, and one turned into glTF here), a shot naming a missing armature, a shot whose saved
+settings make the simulation diverge and a job with a bad setting. While it runs, the test kills one
 job's Blender process (SIGKILL): that job must be retried and complete. Checked: every output opens, the
 shot's bake is bit-identical to the single-shot CLI in this process, two jobs of the same clip bake
 bit-identically on whichever workers ran them (and on the separate worker), the failures carry their
@@ -26,6 +27,7 @@ from pathlib import Path
 
 import bpy
 import pytest
+import synth_bvh
 from conftest import DIST, REPO
 
 import blender_env
@@ -101,6 +103,18 @@ def workspace(tmp_path_factory, shared_data):
     hero.name = "Hero"
     shot = root / "shot.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(shot))
+
+    # Stiff undamped servos, saved on the armature: the run blows up (as in test_bad_input).
+    synth = synth_bvh.write_bvh(synth_bvh.generate(motion="walk", duration=2.0, fps=30, naming="mixamo"),
+                                root / "synth_walk.bvh")
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.ops.import_anim.bvh(filepath=str(synth), global_scale=1.0, update_scene_fps=True,
+                            update_scene_duration=True)
+    wild = bpy.context.object
+    wild.stunt_double.gain_mode = "MANUAL"
+    wild.stunt_double.joint_stiffness = 40.0
+    wild.stunt_double.joint_damping = 0.0
+    bpy.ops.wm.save_as_mainfile(filepath=str(root / "wild.blend"))
     defaults = "\n".join(f"{k} = {v}" for k, v in SETTINGS.items())
     manifest = _write_manifest(root / "shots.toml", f"""
 [defaults]
@@ -113,6 +127,12 @@ armatures = ["Hero"]
 start = 2
 end = 20
 joint_strength = 0.8
+
+[[shot]]
+name = "diverges"
+blend = "wild.blend"
+start = 2
+end = 40
 
 [[shot]]
 name = "missing_armature"
@@ -172,7 +192,7 @@ def first_run(workspace, batch_env):
 
 
 OK_JOBS = {"hero", "walks/walk_normal_001", "walks/run_active_001", "again/walk_normal_001", "gltf/walk"}
-FAILED_JOBS = {"missing_armature", "bad_setting/walk_normal_001"}
+FAILED_JOBS = {"missing_armature", "bad_setting/walk_normal_001", "diverges"}
 
 
 def test_batch_reports_failures_and_completes_the_rest(first_run):
@@ -182,10 +202,11 @@ def test_batch_reports_failures_and_completes_the_rest(first_run):
     assert {j for j, r in recs.items() if r["status"] == "ok"} == OK_JOBS, first_run["stdout"]
     assert "armature 'Nobody' not found" in recs["missing_armature"]["message"]
     assert "settling_time" in recs["bad_setting/walk_normal_001"]["message"]
+    assert "diverged at frame" in recs["diverges"]["message"] and "nothing was baked" in recs["diverges"]["message"]
     assert recs["missing_armature"]["attempts"] == 1  # a bad input is not a crash: no retry
     assert "local cluster of 2 workers" in first_run["stdout"]
     assert "FAILED  missing_armature: armature 'Nobody' not found" in first_run["stdout"]
-    assert f"done {len(OK_JOBS)}  failed 2  running 0" in first_run["stdout"]
+    assert f"done {len(OK_JOBS)}  failed {len(FAILED_JOBS)}  running 0" in first_run["stdout"]
     workers = {r["worker"] for r in recs.values() if r.get("worker")}
     assert len(workers) == 2, workers  # both workers took jobs
 
@@ -335,8 +356,8 @@ def test_rerun_skips_unchanged_jobs(first_run, workspace, batch_env):
     before = {j: (out / "jobs" / j / "record.json").read_text() for j in OK_JOBS}
     proc = _batch(batch_env, workspace["manifest"], "--workers", "2", "--out", out)
     stdout, _ = proc.communicate(timeout=600)
-    assert proc.returncode == 1, stdout  # the two failures are tried again and fail again
-    assert f"2 job(s) to run" in stdout and f"{len(OK_JOBS)} unchanged job(s) skipped" in stdout, stdout
+    assert proc.returncode == 1, stdout  # the failures are tried again and fail again
+    assert f"{len(FAILED_JOBS)} job(s) to run" in stdout and f"{len(OK_JOBS)} unchanged job(s) skipped" in stdout, stdout
     for job, text in before.items():
         assert (out / "jobs" / job / "record.json").read_text() == text
     with open(out / "summary.csv", newline="") as fh:
