@@ -265,6 +265,22 @@ def test_shot_bake_is_bit_identical_to_the_single_shot_cli(first_run, workspace,
     assert action_io.action_fingerprint(single) == rec["armatures"][0]["bake_sha256"]
 
 
+def test_clip_bake_is_bit_identical_to_the_single_shot_cli(first_run, workspace, addon, tmp_path, capsys):
+    """A library clip: imported as an animator would (scene spans the clip), then the same command."""
+    rec = first_run["records"]["walks/run_active_001"]
+    action_io = importlib.import_module(addon.__name__ + ".addon.action_io")
+    cli = importlib.import_module(addon.__name__ + ".addon.cli")
+    bpy.ops.wm.read_homefile(use_empty=True)
+    obj = _import(workspace["clips"] / "run_active_001.bvh")
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = (int(f) for f in obj.animation_data.action.frame_range)
+    code = cli.main(["simulate", "--armature", obj.name, "--blend-in", "3", "--blend-out", "3",
+                     "--recover-frames", "4", "--output", str(tmp_path / "clip.blend")])
+    assert code == 0, capsys.readouterr().err
+    assert action_io.action_fingerprint(bpy.data.actions[f"{obj.name}_StuntDouble"]) == \
+        rec["armatures"][0]["bake_sha256"]
+
+
 def test_library_clips_come_back_as_bvh_with_the_same_skeleton(first_run, workspace):
     for job in ("walks/walk_normal_001", "walks/run_active_001"):
         rec = first_run["records"][job]
