@@ -101,6 +101,9 @@ def workspace(tmp_path_factory, shared_data):
     bpy.ops.wm.read_homefile(use_empty=True)
     hero = _import(bandai / "dataset-1_kick_normal_001.bvh")
     hero.name = "Hero"
+    sidekick = _import(bandai / "dataset-1_punch_normal_001.bvh")
+    sidekick.name = "Sidekick"
+    sidekick.location.x = 3.0
     shot = root / "shot.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(shot))
 
@@ -123,7 +126,7 @@ def workspace(tmp_path_factory, shared_data):
 [[shot]]
 name = "hero"
 blend = "shot.blend"
-armatures = ["Hero"]
+armatures = ["Hero", "Sidekick"]
 start = 2
 end = 20
 joint_strength = 0.8
@@ -224,8 +227,10 @@ def test_records_hold_settings_figures_and_versions(first_run, addon_module):
     rec = first_run["records"]["hero"]
     assert rec["settings"] == {**SETTINGS, "joint_strength": 0.8}
     assert rec["range"] == [2, 20]
-    (run,) = rec["armatures"]
+    run, side = rec["armatures"]
     assert run["armature"] == "Hero" and (run["frame_start"], run["frame_end"]) == (2, 20)
+    assert side["armature"] == "Sidekick" and (side["frame_start"], side["frame_end"]) == (2, 20)
+    assert side["bake_sha256"] != run["bake_sha256"] and len(rec["outputs"]["previews"]) == 2
     assert 0 < run["mean_error_mm"] <= run["max_error_mm"] < 200
     assert run["meta"]["settings"]["joint_strength"] == pytest.approx(0.8)
     assert run["meta"]["settings"]["recover_frames"] == pytest.approx(4)
@@ -251,9 +256,9 @@ def test_shot_bake_is_bit_identical_to_the_single_shot_cli(first_run, workspace,
     action_io = importlib.import_module(addon.__name__ + ".addon.action_io")
     cli = importlib.import_module(addon.__name__ + ".addon.cli")
 
-    bpy.ops.wm.open_mainfile(filepath=str(baked))  # the output opens and holds the recorded bake
-    action = bpy.data.actions[rec["armatures"][0]["action"]]
-    assert action_io.action_fingerprint(action) == rec["armatures"][0]["bake_sha256"]
+    bpy.ops.wm.open_mainfile(filepath=str(baked))  # the output opens and holds both recorded bakes
+    for run in rec["armatures"]:
+        assert action_io.action_fingerprint(bpy.data.actions[run["action"]]) == run["bake_sha256"]
 
     bpy.ops.wm.open_mainfile(filepath=str(workspace["shot"]))
     assert not any(a.get("stunt_double") for a in bpy.data.actions)  # the input was never written
@@ -363,7 +368,9 @@ def test_summary_lists_every_job(first_run, workspace):
     assert float(rows["hero"]["mean_error_mm"]) > 0
     html = (out / "summary.html").read_text()
     assert all(job in html for job in rows)
-    assert html.count("data:image/png;base64,") == len(OK_JOBS)  # one contact sheet per baked job, inlined
+    sheets = sum(len(r["outputs"]["previews"]) for r in first_run["records"].values() if r["status"] == "ok")
+    assert sheets == len(OK_JOBS) + 1  # one per armature: the shot has two
+    assert html.count("data:image/png;base64,") == sheets  # inlined
     assert "src=\"http" not in html and "<link" not in html
 
 
