@@ -69,7 +69,11 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError as ex:
         print(f"{PROG}: error: {ex}; install the batch extra: pip install 'stunt-double[batch]'", file=sys.stderr)
         return 2
-    result = engine.run(jobs, out, workers=args.workers, scheduler=args.scheduler, blender=blender,
-                        python=args.python, force=args.force,
-                        title=f"Stunt Double batch: {os.path.basename(args.manifest)}")
+    try:
+        result = engine.run(jobs, out, workers=args.workers, scheduler=args.scheduler, blender=blender,
+                            python=args.python, force=args.force,
+                            title=f"Stunt Double batch: {os.path.basename(args.manifest)}")
+    except engine.BatchError as ex:
+        print(f"{PROG}: error: {ex}", file=sys.stderr)
+        return 2
     return 1 if result["failed"] else 0

@@ -23,6 +23,10 @@ def _versions() -> dict:
             "python": platform.python_version()}
 
 
+class BatchError(RuntimeError):
+    """The batch could not start (the scheduler cannot be reached); no job ran."""
+
+
 class Progress:
     """Counts, throughput and ETA; one line redrawn on a terminal, a line per change otherwise."""
 
@@ -70,7 +74,10 @@ def _client(workers: int | None, scheduler: str | None, stream):
     dask.config.set({"distributed.scheduler.allowed-failures": 1,
                      "distributed.scheduler.worker-saturation": 1.0})
     if scheduler:
-        return Client(scheduler, timeout="30s"), None
+        try:
+            return Client(scheduler, timeout="30s"), None
+        except (OSError, TimeoutError, ValueError) as ex:
+            raise BatchError(f"cannot reach the Dask scheduler at {scheduler}: {ex}") from None
     n = workers or os.cpu_count() or 1
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
                            silence_logs=logging.ERROR)
