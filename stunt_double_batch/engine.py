@@ -7,6 +7,7 @@ import os
 import platform
 import sys
 import time
+import uuid
 from pathlib import Path
 
 import dask  # noqa: F401  (ImportError here: the batch extra is missing)
@@ -128,7 +129,7 @@ def run(jobs: list[Job], out: Path, *, workers: int | None = None, scheduler: st
                 "batch": hashing.file_sha256(task.BLENDER_TASK),
                 "engine": hashing.engine_identity(blender, python)}
     versions = _versions()
-    ctx = {"out_dir": str(out), "blender": blender, "python": python,
+    ctx = {"out_dir": str(out), "blender": blender, "python": python, "batch_id": uuid.uuid4().hex,
            "addon_path": str(source) if source is not None else None,
            # what the client itself runs with, for the variables the Dask nanny changes on its workers
            "env": {k: os.environ[k] for k in ("MALLOC_TRIM_THRESHOLD_",) if k in os.environ}}
@@ -182,8 +183,12 @@ def run(jobs: list[Job], out: Path, *, workers: int | None = None, scheduler: st
                     progress.running = sum(1 for j, _ in pending.values() if j.id in started_jobs)
                     if rec["status"] == "ok":
                         progress.done += 1
-                        progress.say(f"ok      {job.id} ({rec['wall_time_s']:.1f} s"
-                                     + (f", {rec['attempts']} attempts)" if rec["attempts"] > 1 else ")"))
+                        notes = [f"{rec['wall_time_s']:.1f} s"]
+                        if rec["attempts"] > 1:
+                            notes.append(f"{rec['attempts']} attempts")
+                        if rec.get("worker_restarts"):
+                            notes.append("run again after its worker died")
+                        progress.say(f"ok      {job.id} ({', '.join(notes)})")
                     else:
                         progress.failed += 1
                         progress.say(f"FAILED  {job.id}: {rec['message']}")

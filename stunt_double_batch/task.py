@@ -9,7 +9,10 @@ attempt has its own process, log (``attempt-N.log``) and pid file
 (``attempt-N.pid``) in the job's folder. An attempt that dies from a signal or
 an exit code other than 0, 1 and 2 is a crash and is run once more; exit
 codes 1 and 2 are the CLI's own failures (bad input, divergence) and are
-reported as they are. Nothing here imports Blender or dask.
+reported as they are. A Dask worker that dies takes its Blender process with
+it (Linux: PR_SET_PDEATHSIG); the scheduler then runs the job once more
+elsewhere, which the record counts as ``worker_restarts``. Nothing here
+imports Blender or dask.
 """
 from __future__ import annotations
 
@@ -157,6 +160,16 @@ def run_job(job: Job, ctx: dict) -> dict:
         pass
     job_dir = Path(ctx["out_dir"]) / "jobs" / job.id
     job_dir.mkdir(parents=True, exist_ok=True)
+    # A marker of this batch still here means a worker died running this job and Dask gave it to another.
+    marker = job_dir / "running.json"
+    restarts = 0
+    try:
+        seen = json.loads(marker.read_text())
+        if seen.get("batch") == ctx.get("batch_id"):
+            restarts = int(seen.get("worker_restarts", 0)) + 1
+    except (OSError, ValueError):
+        pass
+    marker.write_text(json.dumps({"batch": ctx.get("batch_id"), "worker_restarts": restarts, "worker": worker}))
     for old in job_dir.glob("*"):
         if old.name.startswith(("armature-", "preview-", "attempt-")) or old.name == "spec.json":
             old.unlink()
@@ -187,13 +200,14 @@ def run_job(job: Job, ctx: dict) -> dict:
     if code == 0 and job.clip_output and not Path(job.clip_output).is_file():
         code, message = 1, f"the clip {job.clip_output} was not written"
     previews = sorted(str(p) for p in job_dir.glob("preview-*.png"))
+    marker.unlink(missing_ok=True)
     return {
         "job": job.id, "kind": job.kind, "status": "ok" if code == 0 else "failed", "message": message,
         "exit_code": code, "input": job.input,
         "outputs": {"blend": None if spec["discard_blend"] else spec["blend_path"], "clip": job.clip_output,
                     "previews": previews, "log": str(job_dir / f"attempt-{attempts}.log")},
         "settings": job.settings, "import_settings": job.import_settings, "range": [job.start, job.end],
-        "armatures": runs, "attempts": attempts,
+        "armatures": runs, "attempts": attempts, "worker_restarts": restarts,
         "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(started)),
         "wall_time_s": time.perf_counter() - t0,
         "host": socket.gethostname(), "worker": worker, "platform": platform.platform(),

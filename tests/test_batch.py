@@ -35,6 +35,7 @@ import blender_env
 CLIP_FRAMES = 24
 SETTINGS = {"blend_in": 3, "blend_out": 3, "recover_frames": 4}
 VICTIM = "walks/walk_normal_001"  # its first Blender process is killed mid-run
+WORKER_VICTIM = "walks/run_active_001"  # the Dask worker running it is killed mid-run
 
 
 def _batch_site() -> Path | None:
@@ -170,23 +171,42 @@ def _batch(env, *args, **popen) -> subprocess.Popen:
                             cwd=str(REPO), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **popen)
 
 
-def _kill_first_attempt(proc: subprocess.Popen, pidfile: Path, limit: float = 300.0) -> int:
-    """SIGKILL the victim job's first Blender process as soon as it has started."""
+def _parent(pid: int) -> int:
+    with open(f"/proc/{pid}/status") as fh:
+        return int(next(ln for ln in fh if ln.startswith("PPid:")).split()[1])
+
+
+def _kill_mid_run(proc: subprocess.Popen, out: Path, limit: float = 300.0) -> dict:
+    """As soon as each has started: SIGKILL VICTIM's first Blender process, and WORKER_VICTIM's Dask worker."""
     deadline = time.monotonic() + limit
-    while time.monotonic() < deadline and proc.poll() is None:
-        if pidfile.is_file() and pidfile.read_text().strip():
-            pid = int(pidfile.read_text())
-            os.kill(pid, signal.SIGKILL)
-            return pid
+    todo = {VICTIM: out / "jobs" / VICTIM / "attempt-1.pid", WORKER_VICTIM: out / "jobs" / WORKER_VICTIM /
+            "attempt-1.pid"}
+    killed = {}
+    while todo and time.monotonic() < deadline and proc.poll() is None:
+        for job, pidfile in list(todo.items()):
+            text = pidfile.read_text().strip() if pidfile.is_file() else ""
+            if not text:
+                continue
+            pid = int(text)
+            if job == WORKER_VICTIM:
+                worker = _parent(pid)
+                assert worker != proc.pid  # the worker process, not the batch's own
+                os.kill(worker, signal.SIGKILL)
+                killed[job] = (pid, worker)
+            else:
+                os.kill(pid, signal.SIGKILL)
+                killed[job] = pid
+            del todo[job]
         time.sleep(0.02)
-    raise AssertionError(f"{pidfile} never appeared; batch output:\n{proc.communicate()[0]}")
+    assert not todo, f"{list(todo)} never started; batch output:\n{proc.communicate()[0]}"
+    return killed
 
 
 @pytest.fixture(scope="module")
 def first_run(workspace, batch_env):
     out = workspace["out"]
     proc = _batch(batch_env, workspace["manifest"], "--workers", "2", "--out", out)
-    killed = _kill_first_attempt(proc, out / "jobs" / VICTIM / "attempt-1.pid")
+    killed = _kill_mid_run(proc, out)
     stdout, _ = proc.communicate(timeout=900)
     print(stdout)
     records = {p.parent.relative_to(out / "jobs").as_posix(): json.loads(p.read_text())
@@ -211,7 +231,7 @@ def test_batch_reports_failures_and_completes_the_rest(first_run):
     assert "FAILED  missing_armature: armature 'Nobody' not found" in first_run["stdout"]
     assert f"done {len(OK_JOBS)}  failed {len(FAILED_JOBS)}  running 0" in first_run["stdout"]
     workers = {r["worker"] for r in recs.values() if r.get("worker")}
-    assert len(workers) == 2, workers  # both workers took jobs
+    assert len(workers) >= 2, workers  # both workers took jobs (a restarted worker has a new address)
 
 
 def test_killed_job_is_retried_and_completes(first_run, workspace):
@@ -219,8 +239,19 @@ def test_killed_job_is_retried_and_completes(first_run, workspace):
     assert rec["status"] == "ok" and rec["attempts"] == 2, rec
     first_log = (workspace["out"] / "jobs" / VICTIM / "attempt-1.log")
     assert first_log.is_file()
-    assert int((workspace["out"] / "jobs" / VICTIM / "attempt-1.pid").read_text()) == first_run["killed"]
+    assert int((workspace["out"] / "jobs" / VICTIM / "attempt-1.pid").read_text()) == first_run["killed"][VICTIM]
     assert f"ok      {VICTIM} (" in first_run["stdout"] and "2 attempts" in first_run["stdout"]
+    assert rec["worker_restarts"] == 0
+
+
+def test_job_whose_worker_dies_runs_again_and_completes(first_run):
+    rec = first_run["records"][WORKER_VICTIM]
+    blender_pid, worker_pid = first_run["killed"][WORKER_VICTIM]
+    assert rec["status"] == "ok" and rec["worker_restarts"] == 1, rec
+    assert rec["attempts"] == 1  # Dask ran it again on a live worker, a fresh first attempt there
+    assert f"ok      {WORKER_VICTIM} (" in first_run["stdout"] and "after its worker died" in first_run["stdout"]
+    assert not Path(f"/proc/{blender_pid}").exists()  # its Blender went down with the worker
+    assert not Path(f"/proc/{worker_pid}").exists()
 
 
 def test_records_hold_settings_figures_and_versions(first_run, addon_module):
