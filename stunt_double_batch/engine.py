@@ -162,8 +162,14 @@ def run(jobs: list[Job], out: Path, *, workers: int | None = None, scheduler: st
             link = _dashboard(client)
             print(f"Dask dashboard: {link}" if link else "Dask dashboard: not available (the scheduler needs bokeh: "
                   "pip install 'stunt-double[batch]' brings it)", file=stream, flush=True)
-            started_jobs: set[str] = set()
-            client.subscribe_topic(task.EVENT_TOPIC, lambda event: started_jobs.add(event[1]["job"]))
+            started_jobs: dict[str, str] = {}  # job -> the worker that last started it
+
+            def _started(event) -> None:
+                started_jobs[event[1]["job"]] = event[1]["worker"]
+
+            client.subscribe_topic(task.EVENT_TOPIC, _started)
+            live: set[str] = set()
+            threads, checked = 0, 0.0
             futures = {}
             for job, digest in todo:
                 fut = client.submit(task.run_job, job, ctx, key=f"stunt-double-{job.id}-{digest[:12]}", pure=False)
@@ -180,7 +186,8 @@ def run(jobs: list[Job], out: Path, *, workers: int | None = None, scheduler: st
                     rec.update(content_hash=digest, versions={**versions, **_run_versions(rec)})
                     report.write_record(out, rec)
                     records[job.id], statuses[job.id] = rec, rec["status"]
-                    progress.running = sum(1 for j, _ in pending.values() if j.id in started_jobs)
+                    progress.running = min(threads, sum(1 for j, _ in pending.values()
+                                                        if started_jobs.get(j.id) in live))
                     if rec["status"] == "ok":
                         progress.done += 1
                         notes = [f"{rec['wall_time_s']:.1f} s"]
@@ -194,7 +201,16 @@ def run(jobs: list[Job], out: Path, *, workers: int | None = None, scheduler: st
                         progress.say(f"FAILED  {job.id}: {rec['message']}")
                 if not pending:
                     break
-                progress.running = sum(1 for job, _ in pending.values() if job.id in started_jobs)
+                if time.monotonic() - checked > 1.0:  # a job whose worker died waits to run again: not running
+                    try:
+                        workers_info = client.scheduler_info()["workers"]
+                        live = set(workers_info)
+                        threads = sum(int(w.get("nthreads", 1)) for w in workers_info.values())
+                    except Exception:  # noqa: BLE001 - the count is a nicety
+                        pass
+                    checked = time.monotonic()
+                progress.running = min(threads, sum(1 for job, _ in pending.values()
+                                                    if started_jobs.get(job.id) in live))
                 progress.show()
                 time.sleep(0.25)
             progress.running = 0

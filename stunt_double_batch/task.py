@@ -155,7 +155,7 @@ def run_job(job: Job, ctx: dict) -> dict:
 
         w = get_worker()
         worker = w.address
-        w.log_event(EVENT_TOPIC, {"job": job.id})
+        w.log_event(EVENT_TOPIC, {"job": job.id, "worker": worker})
     except (ImportError, ValueError):
         pass
     job_dir = Path(ctx["out_dir"]) / "jobs" / job.id

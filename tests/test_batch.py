@@ -18,6 +18,7 @@ import csv
 import importlib
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -230,6 +231,8 @@ def test_batch_reports_failures_and_completes_the_rest(first_run):
     assert "local cluster of 2 workers" in first_run["stdout"]
     assert "FAILED  missing_armature: armature 'Nobody' not found" in first_run["stdout"]
     assert f"done {len(OK_JOBS)}  failed {len(FAILED_JOBS)}  running 0" in first_run["stdout"]
+    running = [int(m) for m in re.findall(r"  running (\d+)  ", first_run["stdout"])]
+    assert max(running) == 2  # both workers busy at once, one job per worker process
     workers = {r["worker"] for r in recs.values() if r.get("worker")}
     assert len(workers) >= 2, workers  # both workers took jobs (a restarted worker has a new address)
 
