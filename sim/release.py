@@ -15,7 +15,8 @@ from dataclasses import dataclass, field
 RELEASE_MODES = ("AUTO", "KEYED", "NEVER")
 RELEASE_TIME = 0.03       # s: time constant of the fade when the world wins
 REACQUIRE_TIME = 0.05     # s: the figure must stand re-acquired this long before the root takes hold
-MIN_RELEASE = 0.15        # s: a release lasts at least this long, so a shove plays out
+MIN_RELEASE = 0.15        # s: a release lasts at least this long, so a shove plays out ...
+MAX_SEVERITY = 3.0        # ... and up to this many times longer for a blow this many times its threshold
 REACQUIRE_TILT = math.radians(25.0)
 REACQUIRE_HEIGHT = 0.12   # m: root height off the capture's (plus the ground it now stands on)
 REACQUIRE_FACTOR = 2.0    # the distance that re-acquires is this times the release distance
@@ -48,15 +49,25 @@ class RootRelease:
     released: bool = False
     events: list = field(default_factory=list)   # (step, "release"/"engage", reason)
     _good_steps: int = 0
-    _released_at: int = 0
+    _released_until: int = 0
 
-    def release(self, k: int, reason: str) -> None:
-        """The world won at step ``k``: fade the hand out."""
+    def release(self, k: int, reason: str, severity: float = 1.0) -> None:
+        """The world won at step ``k``: fade the hand out.
+
+        Args:
+            k: the control step.
+            reason: what happened, in the user's words.
+            severity: how far past its threshold the blow was; a harder blow keeps the hand off longer
+                (MIN_RELEASE times up to MAX_SEVERITY), so the body shows what it received.
+        """
         self._good_steps = 0
+        hold_off = k + int(round(MIN_RELEASE * min(max(severity, 1.0), MAX_SEVERITY) / self.dt))
         if not self.released:
             self.released = True
-            self._released_at = k
+            self._released_until = hold_off
             self.events.append((k, "release", reason))
+        else:
+            self._released_until = max(self._released_until, hold_off)
 
     def observe(self, k: int, steps: int, supported: bool, upright: bool, near: bool) -> None:
         """A released figure seen over ``steps`` control steps: re-acquired once it stays good long enough."""
@@ -64,7 +75,7 @@ class RootRelease:
             return
         if supported and upright and near:
             self._good_steps += steps
-            if (k - self._released_at) * self.dt < MIN_RELEASE:
+            if k < self._released_until:
                 return
             if self._good_steps * self.dt >= REACQUIRE_TIME:
                 self.released = False

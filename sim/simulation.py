@@ -65,6 +65,7 @@ SUPPORT_FRICTION = 0.2  # the feet take the root's horizontal force up to this s
 # stays on the root: capture feet slip, and a double that pushes harder than its grip skates)
 SETTLE_SPEED = 0.08   # m/s (and rad/s / 10 for joints): the figure and the props are at rest below this
 SETTLE_HOLD = 0.3     # s: ... for this long
+IMPULSE_DV_SCALE = 2.5  # m/s: an impulse event that gives the body more than this keeps the root off longer
 LIMP_DAMPING = 10.0  # 1/s: a limp joint keeps its tissue: kv of at least this times its inertia
 BRACE_TILT = math.radians(25.0)  # a released figure tipped this far braces for the fall
 BRACE_DROP = 0.12     # m: ... or with its root this far below the capture's
@@ -630,7 +631,7 @@ class Simulation:
         if self._floor_path is not None:
             self._floor_z[2] = self._floor_path[min(k, len(self._floor_path) - 1)]
         if self._grip is not None:
-            grip = self._grip[min(k, len(self._grip) - 1)] if not self._knocked else self._full_grip
+            grip = self._grip[min(k, len(self._grip) - 1)] if not self.release.released else self._full_grip
             if grip is not self._grip_now:
                 m.geom_friction[self._grip_feet, 0] = grip
                 self._grip_now = grip
@@ -648,7 +649,10 @@ class Simulation:
                 self._give(np.where(self._carries[body], 1.0, NEIGHBOUR_GIVE) * (1.0 - YIELD_LIMB), magnitude)
             for body, magnitude in self._impulse_blows.get(k, ()):
                 if self.release.thresholds.automatic and magnitude > self.release.thresholds.impact_force:
-                    self.release.release(k, f"an impulse of {magnitude * IMPULSE_STEPS * self.ref.dt:.0f} N*s")
+                    # How hard, as the speed it gives the whole body against IMPULSE_DV_SCALE.
+                    impulse = magnitude * IMPULSE_STEPS * self.ref.dt
+                    self.release.release(k, f"an impulse of {impulse:.0f} N*s",
+                                         impulse / self.h.total_mass / IMPULSE_DV_SCALE)
 
     def _joint_gains(self, k: int, phase: float, omega: np.ndarray, inertia: np.ndarray):
         """((kp per joint, kp, kv_track, kv per dof), (strength per joint, per dof or None, may adapt)).
@@ -974,7 +978,7 @@ class Simulation:
         if rel.thresholds.automatic:
             k_ref = min(self.k, self.ref.steps)
             if blow > rel.thresholds.impact_force and k >= SETTLE_IN_STEPS:
-                rel.release(k, f"a blow of {blow:.0f} N")
+                rel.release(k, f"a blow of {blow:.0f} N", blow / max(rel.thresholds.impact_force, 1e-9))
             if self.k % SUPPORT_EVERY == 0 and self._per_step.strong[k_ref]:
                 off, tilt, height = self._root_offsets(k_ref)
                 if not rel.released and self._near_glitch[k_ref]:

@@ -112,6 +112,7 @@ class ArmatureTrack:
     radii: np.ndarray        # (nb,) capsule radius per bone, m
     body: np.ndarray         # (nb,) bool: the bones that count as the body (see body_bones)
     ends: np.ndarray = None  # (F, nb, 3) capsule ends: the tails, end bones cut to END_LENGTH
+    starts: np.ndarray = None  # (F, nb, 3) capsule starts: the heads, but a head is a sphere (see sample)
 
     def index(self, bone: str) -> int:
         """Index of a bone by name, or by part: "pelvis", "head", "neck", "chest", "foot_l", "hand_r",
@@ -242,6 +243,21 @@ def _capsule_ends(obj, heads: np.ndarray, tails: np.ndarray, height: float) -> n
     return ends
 
 
+def _head_spheres(obj, track: ArmatureTrack) -> None:
+    """The head as the add-on builds it: a sphere of the head's radius, its centre max(0.8 r, half the
+    bone's length) along the bone, not a capsule fat from the neck joint up."""
+    starts, ends = track.heads.copy(), track.ends.copy()
+    for i, pbone in enumerate(obj.pose.bones):
+        if segment_of(pbone.name) != "head":
+            continue
+        d = track.tails[:, i] - track.heads[:, i]
+        length = np.linalg.norm(d, axis=-1, keepdims=True)
+        along = np.maximum(0.8 * track.radii[i], 0.5 * length)
+        centre = track.heads[:, i] + d / np.maximum(length, 1e-12) * along
+        starts[:, i] = ends[:, i] = centre
+    track.starts, track.ends = starts, ends
+
+
 def sample(scene, frames, armatures=(), colliders=(), radii=None) -> Playback:
     """Step ``scene`` through ``frames`` once and record every armature's bones and every collider's box.
 
@@ -286,6 +302,7 @@ def sample(scene, frames, armatures=(), colliders=(), radii=None) -> Playback:
             name=obj.name, frames=frames, bone_names=tuple(b.name for b in obj.pose.bones), heads=heads[a],
             tails=tails[a], radii=_radii(obj, radii, height), body=body,
             ends=_capsule_ends(obj, heads[a], tails[a], height))
+        _head_spheres(obj, pb.armatures[obj.name])
     for c, obj in enumerate(cols):
         lo, hi = boxes[c].min(axis=1), boxes[c].max(axis=1)           # (F, 3) local
         centre_local, half_local = (lo + hi) / 2, (hi - lo) / 2
@@ -376,7 +393,8 @@ def segment_distance(p0, p1, q0, q1) -> np.ndarray:
 def penetration_by_bone(track: ArmatureTrack, box: BoxTrack) -> np.ndarray:
     """(F, nb) penetration depth (m, 0 when apart) of every body capsule into ``box`` at every frame."""
     assert np.array_equal(track.frames, box.frames), "sample the armature and the box together"
-    dist = segment_box_distance(track.heads, track.ends, box.centres[:, None], box.axes[:, None],
+    starts = track.heads if track.starts is None else track.starts
+    dist = segment_box_distance(starts, track.ends, box.centres[:, None], box.axes[:, None],
                                 box.half[:, None])
     depth = np.maximum(track.radii[None, :] - dist, 0.0)
     depth[:, ~track.body] = 0.0
@@ -428,7 +446,9 @@ def bone_distance(pb: Playback, armature_a: str, bone_a: str, armature_b: str, b
     """(F,) distance (m) between two bones' capsule axes (head to capsule end, radii not subtracted)."""
     a, b = pb.armatures[armature_a], pb.armatures[armature_b]
     i, j = a.index(bone_a), b.index(bone_b)
-    return segment_distance(a.heads[:, i], a.ends[:, i], b.heads[:, j], b.ends[:, j])
+    sa = a.heads if a.starts is None else a.starts
+    sb = b.heads if b.starts is None else b.starts
+    return segment_distance(sa[:, i], a.ends[:, i], sb[:, j], b.ends[:, j])
 
 
 def close_frames(pb: Playback, armature_a: str, bone_a: str, armature_b: str, bone_b: str,

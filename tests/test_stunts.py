@@ -223,9 +223,10 @@ def test_static_colliders_are_never_entered(empty_file, shared_data, scene, kwar
 
 
 # -- a shove, and the way back ------------------------------------------------------------------------
-@pytest.mark.parametrize("clip", ["bandai_namco_dataset1/dataset-1_walk_normal_001.bvh",
-                                  "cmu_cgspeed_motionbuilder/02_01.bvh"])
-def test_shove_shows_and_the_return_keeps_to_the_capture_speeds(empty_file, shared_data, addon, clip):
+@pytest.mark.parametrize("clip, magnitude", [("bandai_namco_dataset1/dataset-1_walk_normal_001.bvh", 150.0),
+                                             ("cmu_cgspeed_motionbuilder/02_01.bvh", 150.0),
+                                             ("bandai_namco_dataset1/dataset-1_walk_normal_001.bvh", 90.0)])
+def test_shove_shows_and_the_return_keeps_to_the_capture_speeds(empty_file, shared_data, addon, clip, magnitude):
     obj = import_bvh(shared_data / "bvh" / clip)
     start, end = clip_range(obj)
     fps = bpy.context.scene.render.fps / bpy.context.scene.render.fps_base
@@ -236,7 +237,7 @@ def test_shove_shows_and_the_return_keeps_to_the_capture_speeds(empty_file, shar
     chest = [n for n in ("Chest", "Spine1") if n in obj.pose.bones][0]
     hit = float(round((start + end) / 2))
     item = props.impulses.add()
-    item.frame, item.bone, item.direction, item.magnitude = hit, chest, (1.0, 0.0, 0.0), 150.0
+    item.frame, item.bone, item.direction, item.magnitude = hit, chest, (1.0, 0.0, 0.0), magnitude
     frames = np.arange(start, end + 1 + 10)
     capture = pc.sample(bpy.context.scene, frames, [obj]).armatures[obj.name]
     assert bpy.ops.stunt_double.simulate_range(frame_start=start, frame_end=end) == {'FINISHED'}
@@ -256,12 +257,13 @@ def test_shove_shows_and_the_return_keeps_to_the_capture_speeds(empty_file, shar
     capture_step, _ = pc.max_displacement(capture)
     at_end = np.linalg.norm(played.heads[frames == end] - capture.heads[frames == end], axis=2)[0][played.body]
     meta = meta_of(obj)
-    print(f"{clip}: 150 N*s at frame {hit:g}: the centre of mass departs {along * 100:.1f} cm along the push within "
+    print(f"{clip}: {magnitude:g} N*s at frame {hit:g}: the centre of mass departs {along * 100:.1f} cm along the push within "
           f"0.5 s; pelvis in the recover window and blend-out up to {pelvis_speed[back].max():.2f} m/s (capture's "
           f"max {capture_speed.max():.2f}); largest bone move {step.max() * 1000:.0f} mm/frame (capture's "
           f"{capture_step.max() * 1000:.0f}); mean bone error at the end frame {at_end.mean() * 1000:.1f} mm; "
           f"held: {bool(meta['held'])}; {meta['releases']}")
-    assert along >= 0.15
+    assert along >= (0.15 if magnitude >= 150.0 else 0.05)
+    assert not meta["held"], "a shove this size is taken on the feet: the root takes hold again"
     assert pelvis_speed[back].max() <= 1.5 * capture_speed.max()
     assert step.max() <= 1.5 * capture_step.max()
     if not meta["held"]:  # on its feet at the end: back on the capture
