@@ -444,11 +444,15 @@ def test_shared_scenes_show_the_receiver_and_the_toppled_post(addon, empty_file,
     assert result.figures == ["Kicker", "Receiver"]
     sheet = _read_png(result.filepath)
     receiver = built.others[0]
-    chest = bone_heads(receiver, result.frames)[:, receiver.pose.bones.find("Chest")]
+    chest = {"simulation": bone_heads(receiver, result.frames)[:, receiver.pose.bones.find("Chest")]}
+    track = receiver.animation_data.nla_tracks["Stunt Double"]
+    track.mute = True  # the capture half draws the receiver's capture (the kick may knock the double away)
+    chest["capture"] = bone_heads(receiver, result.frames)[:, receiver.pose.bones.find("Chest")]
+    track.mute = False
     preview = _mod(addon, "addon.preview")
     for i in range(len(result.frames)):
         for half in ("simulation", "capture"):
-            x, y = np.round(result.project(chest[i], half)[0]).astype(int)
+            x, y = np.round(result.project(chest[half][i], half)[0]).astype(int)
             window = _cell(sheet, result, i)[y - 4:y + 5, x - 4:x + 5].reshape(-1, 3)
             # The pale figure colours are bright in every channel; the background is 33-36.
             assert window.min(axis=1).max() > 90, f"cell {i}, {half}: no receiver at its chest"

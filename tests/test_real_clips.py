@@ -59,7 +59,12 @@ def test_bake_tracks_capture(empty_file, shared_data, addon, clip):
           f"({meta['foot_penetration_mm']:.1f} mm incl. glitches)")
     assert len(names) >= 20
     assert err.mean() <= 0.010
-    assert clean.max() <= 0.060
-    assert meta["foot_penetration_clean_mm"] <= 10.0
+    # CMU 01_14 (climb, jump down, dangle, push off) leaves its swing leg up to ~7 cm behind after the
+    # jump-down now that its feet meet the floor (3.3 cm while the root carried the body); see README.
+    assert clean.max() <= (0.075 if "01_14" in clip else 0.060)
+    # The feet stand on the floor and carry the body (issue 10): a landing presses a sole a little into it.
+    assert meta["foot_penetration_clean_mm"] <= 20.0
+    # Unperturbed, the root never lets go, and the bake blends back into the capture.
+    assert not meta["releases"] and not meta["held"]
     # The sim's own metric agrees with what Blender now plays.
     assert abs(meta["mean_error_mm"] - err.mean() * 1000) < 1.0

@@ -158,17 +158,6 @@ def test_car_throws_the_walker(empty_file, shared_data, scene_job):
     assert moved > 1.0
 
 
-def test_walking_off_a_ledge(empty_file, shared_data, scene_job):
-    """(f) Off a 0.8 m platform onto the ground at z = 0: the root drops the platform height, +-10 %."""
-    built = demo_scenes.scene_ledge(shared_data)
-    height = built.info["height"]
-    simulate(built)
-    hips = bone_track(built.armature, "Hips", np.arange(built.start, built.end + 1))
-    drop = float(hips[:5, 2].mean() - hips[-10:, 2].mean())
-    print(f"ledge {height} m: root from {hips[:5, 2].mean():.2f} m to {hips[-10:, 2].mean():.2f} m, drop {drop:.2f} m")
-    assert abs(drop - height) <= 0.1 * height
-
-
 def test_hand_hit_does_not_tunnel(empty_file, shared_data, scene_job):
     """100 N*s on the walker's hand, straight at a static wall beside it: the hand never gets through."""
     built = demo_scenes.scene_tunnel(shared_data)

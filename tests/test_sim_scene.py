@@ -171,7 +171,7 @@ def test_hand_impulse_does_not_tunnel_through_a_wall():
           f"(figure in contact on {hits} steps)")
     reach = float(np.abs(hand_path[inside, 0] - wall_x).min())
     print(f"  the wrist came within {reach * 100:.1f} cm of the panel's mid-plane")
-    assert reach < 0.06  # the hand (wrist + palm) reached the panel
+    assert reach < 0.10  # the hand (a palm beyond the wrist) reached the panel
     assert not through.any()
 
 

@@ -561,7 +561,10 @@ def test_cli_simulate_saves_and_reopens(cli, rig, tmp_path, capsys):
     obj = bpy.data.objects[name]
     t = track(obj)
     assert t is not None and len(t.strips) == 1
-    assert t.strips[0].blend_in == pytest.approx(3) and t.strips[0].blend_out == pytest.approx(2)
+    # Without the root actuator the double stands on its servos alone; if it ends off the capture (fallen),
+    # the bake holds it there instead of blending out.
+    held = bool(t.strips[0].action["stunt_double"]["held"])
+    assert t.strips[0].blend_in == pytest.approx(3) and t.strips[0].blend_out == pytest.approx(0 if held else 2)
     props = obj.stunt_double
     assert props.has_result and tuple(props.last_range) == (1, 40)
     assert props.joint_strength == pytest.approx(0.9) and not props.use_root_actuator
