@@ -276,6 +276,7 @@ class Simulation:
         self._geom_code = np.where(self._own_geom, _OWN, np.where(self._floor_geom, 0, _OTHER)).astype(np.int64)
         # Alone on the capture's floor there is nothing to hit or fall off: skip the checks.
         self._in_scene = bool((~self._own_geom & ~self._floor_geom).any())
+        self._geom_code_list = self._geom_code.tolist()
         self._yield = 1.0
         weight = 9.81 * humanoid.total_mass
         self.release = RootRelease(
@@ -323,16 +324,22 @@ class Simulation:
         feet = np.asarray(humanoid.foot_geoms, dtype=int)
         self._foot_of_geom = np.full(self.model.ngeom, -1, dtype=np.int64)
         self._foot_of_geom[feet] = np.arange(len(feet))
+        self._foot_of_list = self._foot_of_geom.tolist()
         self._foot_contact = np.zeros(len(feet), dtype=bool)
         # Foot friction per step: the capture's grip while the root holds, plain friction once released.
         self._grip = self.stance.grip(settings.friction) if len(feet) else None
         self._grip_feet = feet
         self._grip_now = None
         self._stance_xy = self.stance.xy if len(feet) else None
-        self._full_grip = np.full(len(feet), settings.friction)
+        # Read one step at a time: Python lists (a numpy scalar costs more than the arithmetic).
+        self._share_list = self._share.tolist()
+        self._stance_xy_list = self._stance_xy.tolist() if self._stance_xy is not None else None
+        self._push, self._no_torque = np.zeros(3), np.zeros(3)
+        self._full_grip = [float(settings.friction)] * len(feet)
+        self._grip_list = self._grip.tolist() if self._grip is not None else None
         self._foot_cop = np.zeros((len(feet), 3))
         self._foot_load = np.zeros(len(feet))
-        self._jacp = np.zeros((3, self.model.nv))
+        self._feet_on: set = set()
         self._sole_point = np.zeros(3)
         self._support_now = 0.0
         self._contacts_now = 0
@@ -350,8 +357,8 @@ class Simulation:
         distal = {i for i, part in enumerate(humanoid.parts) if part.segment in ("hand", "finger", "forearm", "foot",
                                                                                  "toe", "shin")}
         bone_of_body = {int(b): i for i, b in enumerate(humanoid.body_ids)}
-        self._release_scale = np.array([DISTAL_RELEASE if bone_of_body.get(int(b), -1) in distal else 1.0
-                                        for b in self.model.geom_bodyid])
+        self._release_scale_list = [DISTAL_RELEASE if bone_of_body.get(int(b), -1) in distal else 1.0
+                                    for b in self.model.geom_bodyid]
         self._down = np.array([0.0, 0.0, -1.0])
         self._support_gap = None
         self._ray_geom = np.zeros(1, dtype=np.int32)
@@ -563,7 +570,7 @@ class Simulation:
             mq = self._mq
             mujoco.mj_mulM(m, d, mq, t.qacc[k])
             mq += self._d_bias
-            self._standing = self._share_any[k] and bool(self._foot_contact.any())
+            self._standing = self._share_any[k] and bool(self._feet_on)
             if self._standing:
                 self._support_feedforward(k, mq)
             ff += self._mq_joint() if s_dof is None else s_dof * self._mq_joint()
@@ -631,8 +638,8 @@ class Simulation:
         if self._floor_path is not None:
             self._floor_z[2] = self._floor_path[min(k, len(self._floor_path) - 1)]
         if self._grip is not None:
-            grip = self._grip[min(k, len(self._grip) - 1)] if not self.release.released else self._full_grip
-            if grip is not self._grip_now:
+            grip = self._grip_list[min(k, len(self._grip_list) - 1)] if not self.release.released else self._full_grip
+            if grip != self._grip_now:  # lists of a few floats: cheaper to compare than to write
                 m.geom_friction[self._grip_feet, 0] = grip
                 self._grip_now = grip
         # Apply this interval's hits, clear the last one's.
@@ -810,31 +817,42 @@ class Simulation:
         contact is moved onto that foot's sole, so the legs push on the ground and the root is left
         with the residual (the moment the feet cannot make, and any force beyond friction).
         """
-        share = self._share[k] * self._foot_contact
-        if self._stance_xy is not None:
+        rd = self._rd
+        fx, fy, fz = mq[rd:rd + 3].tolist()
+        if fz <= 0.0:
+            return  # the capture accelerates down faster than gravity: nothing for the ground to carry
+        shares = self._share_list[k]
+        xy = self._stance_xy_list[k]
+        xpos = self.data.geom_xpos
+        loads = []
+        for i in self._feet_on:
+            share = shares[i]
+            if share <= 0.0:
+                continue
             # A foot that has come away from where the capture plants it cannot take the capture's load
             # (the capture pivots or skates on it): the root keeps carrying that share.
-            off = self.data.geom_xpos[self._grip_feet, :2] - self._stance_xy[k]
-            miss = np.sqrt(np.einsum("ij,ij->i", off, off))
-            share = share * np.clip((FOOT_MISS_FULL - miss) / (FOOT_MISS_FULL - FOOT_MISS_OK), 0.0, 1.0)
-        total = float(share.sum())
+            g = self._foot_list[i]
+            miss = math.hypot(xpos[g, 0] - xy[i][0], xpos[g, 1] - xy[i][1])
+            if miss >= FOOT_MISS_FULL:
+                continue
+            if miss > FOOT_MISS_OK:
+                share *= (FOOT_MISS_FULL - miss) / (FOOT_MISS_FULL - FOOT_MISS_OK)
+            loads.append((i, share))
+        total = sum(share for _, share in loads)
         if total <= 1e-9:
             return
-        rd = self._rd
-        force = mq[rd:rd + 3].copy()
-        if force[2] <= 0.0:
-            return  # the capture accelerates down faster than gravity: nothing for the ground to carry
-        across = math.hypot(force[0], force[1])
-        limit = SUPPORT_FRICTION * self.settings.friction * force[2]
+        across = math.hypot(fx, fy)
+        limit = SUPPORT_FRICTION * self.settings.friction * fz
         if across > limit:
-            force[:2] *= limit / across
+            fx, fy = fx * limit / across, fy * limit / across
         m, d = self.model, self.data
-        point, jacp = self._sole_point, self._jacp
-        for i in np.flatnonzero(share).tolist():
-            g = self._foot_list[i]
-            point[:] = self._foot_cop[i] / self._foot_load[i]
-            mujoco.mj_jac(m, d, jacp, None, point, self._foot_bodies[g])
-            mq -= (share[i] / total * force) @ jacp
+        push, point, no_torque = self._push, self._sole_point, self._no_torque
+        for i, share in loads:
+            w = -share / total
+            push[0], push[1], push[2] = w * fx, w * fy, w * fz
+            np.divide(self._foot_cop[i], self._foot_load[i], out=point)
+            # mq += J_point^T (-share * force), in one C call.
+            mujoco.mj_applyFT(m, d, push, no_torque, point, self._foot_bodies[self._foot_list[i]], mq)
 
     def _give(self, give: np.ndarray, force: float) -> None:
         """Joints soften by ``give`` (at the hardest blow) scaled by how hard ``force`` (N) hits."""
@@ -910,57 +928,74 @@ class Simulation:
     def _scan_contacts(self) -> tuple[float, float]:
         """This step's contacts: which feet stand, the vertical support, and the hardest blow.
 
+        A figure has a handful of contacts: one pass over them in Python beats two dozen numpy calls on
+        arrays of five.
+
         Returns:
             (the hardest blow's normal force, N; the same scaled for where it lands, for the release test).
         """
         d = self.data
-        self._foot_contact[:] = False
+        feet_on = self._feet_on
+        feet_on.clear()
         self._support_now = 0.0
         self._contacts_now = 0
-        if not d.ncon:
+        ncon = d.ncon
+        if not ncon:
+            self._foot_contact[:] = False
             return 0.0, 0.0
         contact = d.contact
-        geoms = contact.geom
-        codes = self._geom_code.take(geoms)
-        total = codes[:, 0] + codes[:, 1]
-        rows = np.flatnonzero((total == _OWN) | (total == _OWN + _OTHER))
-        self._contacts_now = len(rows)
-        if not len(rows):
+        code = self._geom_code_list
+        foot_of = self._foot_of_list
+        efc_force = d.efc_force
+        geoms = contact.geom.tolist()
+        addrs = contact.efc_address.tolist()
+        normal_zs = contact.frame[:, 2].tolist()
+        support = 0.0
+        count = 0
+        blows = None
+        cop, load = self._foot_cop, self._foot_load
+        for i in range(ncon):
+            g1, g2 = geoms[i]
+            c1, c2 = code[g1], code[g2]
+            total = c1 + c2
+            if total != _OWN and total != _OWN + _OTHER:
+                continue
+            count += 1
+            addr = addrs[i]
+            normal = abs(float(efc_force[addr])) if addr >= 0 else 0.0
+            # The normal runs from geom1 to geom2: its z, turned to point into the figure.
+            if c2 == _OWN:
+                own, nz = g2, normal_zs[i]
+            else:
+                own, nz = g1, -normal_zs[i]
+            if nz > SUPPORT_NORMAL_Z:
+                support += normal * nz
+                foot = foot_of[own]
+                if foot >= 0:
+                    # Each standing foot's centre of pressure: where the ground pushes on it now.
+                    w = normal + 1e-9
+                    if foot not in feet_on:
+                        feet_on.add(foot)
+                        cop[foot] = 0.0
+                        load[foot] = 0.0
+                    cop[foot] += w * contact.pos[i]
+                    load[foot] += w
+            elif total == _OWN + _OTHER:  # standing on a prop or a ledge is support, not a blow
+                if blows is None:
+                    blows = []
+                blows.append((own, normal * self.settings.impact_scale))
+        self._support_now = support
+        self._contacts_now = count
+        self._foot_contact[:] = False
+        if feet_on:
+            self._foot_contact[list(feet_on)] = True
+        if blows is None:
             return 0.0, 0.0
-        # Elliptic cones keep each contact's normal force in its first constraint row (none: -1).
-        addr = contact.efc_address.take(rows)
-        normal = np.abs(d.efc_force.take(np.maximum(addr, 0)))
-        normal *= addr >= 0
-        second = codes[rows, 1]
-        own_second = second == _OWN
-        # The normal runs from geom1 to geom2: its z, turned to point into the figure.
-        normal_z = contact.frame[rows, 2] * np.where(own_second, 1.0, -1.0)
-        own = np.where(own_second, geoms[rows, 1], geoms[rows, 0])
-        support = normal_z > SUPPORT_NORMAL_Z
-        self._support_now = float((normal * normal_z)[support].sum())
-        feet = self._foot_of_geom.take(own)
-        standing = (feet >= 0) & support
-        if standing.any():
-            # Each standing foot's centre of pressure: where the ground pushes on it now.
-            on = feet[standing]
-            w = normal[standing] + 1e-9
-            self._foot_contact[on] = True
-            self._foot_cop[on] = 0.0
-            self._foot_load[on] = 0.0
-            np.add.at(self._foot_cop, on, contact.pos[rows[standing]] * w[:, None])
-            np.add.at(self._foot_load, on, w)
-        # Standing on a prop or a ledge is support, not a blow.
-        blow = ~support & (total[rows] == _OWN + _OTHER)
-        if not blow.any():
-            return 0.0, 0.0
-        force = normal[blow] * self.settings.impact_scale
-        hardest = float(force.max())
-        if hardest > self._limb_yield_force:
-            struck = force > self._limb_yield_force
-            hit_geoms = own[blow][struck]
-            for g, f in zip(hit_geoms.tolist(), force[struck].tolist()):
+        hardest = max(f for _, f in blows)
+        for g, f in blows:
+            if f > self._limb_yield_force:
                 self._give(self._geom_give[g], f)
-        return hardest, float((force / self._release_scale.take(own[blow])).max())
+        return hardest, max(f / self._release_scale_list[g] for g, f in blows)
 
     def _update_release(self, k: int) -> None:
         """Watch for the world winning (and for the figure being re-acquired); step the root's hold."""
