@@ -300,6 +300,52 @@ def add_strip(
     return strip
 
 
+EXTEND_MARGIN = 10000  # frames a strip reaches past its keys when its F-curves extrapolate (whole frames)
+
+
+def _keyed_range(action: bpy.types.Action, slot) -> Tuple[float, float]:
+    """First and last key of the F-curves ``slot`` plays (all of them on legacy Blender), exactly."""
+    fcurves = evaluated_fcurves(action, slot) if _is_slotted(action) else list(action.fcurves)
+    if fcurves is None:
+        fcurves = iter_fcurves(action)
+    lo, hi = np.inf, -np.inf
+    for fc in fcurves:
+        n = len(fc.keyframe_points)
+        if n:
+            co = np.empty(2 * n, dtype=np.float32)
+            fc.keyframe_points.foreach_get("co", co)
+            lo, hi = min(lo, float(co[0::2].min())), max(hi, float(co[0::2].max()))
+    if not np.isfinite(lo):
+        lo, hi = (float(v) for v in action.frame_range)
+    return lo, max(hi, lo + 1.0)
+
+
+def _extrapolates(action: bpy.types.Action, slot) -> bool:
+    """Does any played F-curve change past its keys (linear extrapolation, a modifier such as Cycles)?"""
+    fcurves = evaluated_fcurves(action, slot) if _is_slotted(action) else list(action.fcurves)
+    for fc in fcurves if fcurves is not None else iter_fcurves(action):
+        if fc.extrapolation == "LINEAR" or len(fc.modifiers):
+            return True
+    return False
+
+
+def fit_strip(strip: bpy.types.NlaStrip, lo: float, hi: float) -> None:
+    """Play the action's frames ``lo``-``hi`` 1:1 at the same scene frames (fractional ends kept)."""
+    strip.use_sync_length = False
+    strip.scale, strip.repeat = 1.0, 1.0
+    # Blender keeps action_frame_start <= action_frame_end and frame_start <= frame_end while setting them one
+    # at a time, and the strip length follows the action range: widen first, then move the strip into place.
+    strip.action_frame_end = max(hi, strip.action_frame_end)
+    strip.action_frame_start = lo
+    strip.action_frame_end = hi
+    if hasattr(strip, "frame_start_ui"):  # Blender 3.3+: moves the whole strip
+        strip.frame_start_ui = lo
+    else:
+        strip.frame_end = max(strip.frame_end, lo + (hi - lo))
+        strip.frame_start = lo
+        strip.frame_end = lo + (hi - lo)
+
+
 def push_active_action_down(
     obj: bpy.types.ID, track_name: str
 ) -> Optional[bpy.types.NlaTrack]:
@@ -310,6 +356,11 @@ def push_active_action_down(
     evaluated anyway), so later baked tracks go above it. The action data
     is untouched; the strip keeps it referenced. Returns None if there is
     no active action.
+
+    The strip plays exactly what the active action played: the keys of its own
+    slot (Blender's pick at ``strips.new`` may be another slot's range), from a
+    fractional first key on, and where its F-curves extrapolate or are
+    modified, ``EXTEND_MARGIN`` frames beyond the keys so that shows too.
     """
     ad = obj.animation_data
     if ad is None or ad.action is None:
@@ -318,12 +369,18 @@ def push_active_action_down(
         # In tweak mode ad.action is a strip's action, not a free one.
         raise RuntimeError("cannot push down while the NLA is in tweak mode")
     action = ad.action
+    had_tracks = len(ad.nla_tracks) > 0
+    slot = action_slot_for(action, obj)  # prefers ad.action_slot, so read it before clearing
+    lo, hi = _keyed_range(action, slot)
+    if _extrapolates(action, slot):
+        lo, hi = float(np.floor(lo)) - EXTEND_MARGIN, float(np.ceil(hi)) + EXTEND_MARGIN
     track = ad.nla_tracks.new()
     track.name = track_name
-    # action_slot_for() prefers ad.action_slot, so read it before clearing.
-    strip = add_strip(track, action, obj, int(action.frame_range[0]), action.name)
+    strip = add_strip(track, action, obj, int(np.floor(lo)), action.name)
+    fit_strip(strip, lo, hi)
     strip.blend_type = ad.action_blend_type
-    strip.extrapolation = ad.action_extrapolation
+    # Without other tracks Blender played the action on its own, every frame: a strip holds both ends.
+    strip.extrapolation = ad.action_extrapolation if had_tracks else "HOLD"
     ad.action = None  # add_strip() already ensured the pose exists
     return track
 

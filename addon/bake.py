@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import action_io
+from . import action_io, tracks
 from .rig import RigSamples
 from .rotations import (EULER_ORDERS, euler_compatible, matrix_to_euler, matrix_to_quat, quat_compatible,
                         quat_to_axis_angle)
@@ -168,52 +168,68 @@ def escape(name: str) -> str:
     return name.replace("\\", "\\\\").replace('"', '\\"')
 
 
+_ROLES = {TRACK_NAME: "result", CAPTURE_TRACK_NAME: "capture", "Stunt Double Next": "next"}
+
+
 def find_track(obj, name: str = TRACK_NAME):
-    ad = obj.animation_data
-    if ad is None:
-        return None
-    return next((t for t in ad.nla_tracks if t.name == name), None)
+    """The track holding the bake's own strip for that role (found by identity, see ``tracks``)."""
+    return tracks.find_track(obj, _ROLES[name])
 
 
-def remove_track(obj, name: str) -> bool:
-    """Delete one of our tracks and the actions we made for it; True if there was one."""
-    track = find_track(obj, name)
-    if track is None:
-        return False
-    actions = [s.action for s in track.strips if s.action is not None]
-    obj.animation_data.nla_tracks.remove(track)
-    import bpy
-    for action in actions:
-        if action.users == 0 and action.get("stunt_double"):
-            bpy.data.actions.remove(action)
-    return True
+def result_strip(obj):
+    """The bake's result strip on ``obj``, or None."""
+    return tracks.find_strip(obj, "result")
 
 
-def remove_result(obj) -> bool:
-    """Delete the baked track and its action, and a next motion placed after it; True if there was one."""
-    from .next_motion import TRACK_NAME as NEXT_TRACK_NAME
-    handed_off = remove_track(obj, NEXT_TRACK_NAME)
-    return remove_track(obj, TRACK_NAME) or handed_off
+def remove_track(obj, name: str, notes: list | None = None) -> bool:
+    """Delete our strip of that role (its track when nothing else is on it) and its unedited action."""
+    return tracks.remove(obj, _ROLES[name], notes)
+
+
+def remove_result(obj, notes: list | None = None) -> bool:
+    """Delete the baked strip and its action, and a next motion placed after it; True if there was one."""
+    return tracks.remove_result(obj, notes)
+
+
+def keyed_only(obj, channels: list[action_io.Channel]) -> list[action_io.Channel]:
+    """The channels of bones whose transform the user's animation keys: a bone the capture leaves alone is
+    never keyed by the bake, so after Clear it is where it was (and the next run reads the same capture)."""
+    paths = tracks.keyed_paths(obj)
+    keyed = set()
+    for p in paths:
+        if p.startswith('pose.bones["'):
+            bone, _, prop = p.rpartition("].")
+            keyed.add((bone, "rotation" if prop.startswith("rotation_") else prop))
+    out = []
+    for ch in channels:
+        bone, _, prop = ch.data_path.rpartition("].")
+        if (bone, "rotation" if prop.startswith("rotation_") else prop) in keyed:
+            out.append(ch)
+    return out
+
+
+def install_result(obj, action, start: float, notes: list | None = None):
+    """Put ``action`` on a new "Stunt Double" track above the capture (pushing the active action down)."""
+    ad = obj.animation_data or obj.animation_data_create()
+    capture = tracks.push_capture(obj)
+    track = tracks.new_track_above(obj, capture, TRACK_NAME)
+    strip = action_io.add_strip(track, action, obj, int(start), "Stunt Double")
+    return ad, track, strip
 
 
 def write_bake(obj, rig: RigSamples, frames: np.ndarray, channels: list[action_io.Channel],
-               blend_in: float, blend_out: float, metadata: dict):
+               blend_in: float, blend_out: float, metadata: dict, notes: list | None = None):
     """Replace any previous result with a new action on the "Stunt Double" track."""
-    remove_result(obj)
+    channels = keyed_only(obj, channels)
+    remove_result(obj, notes)
     action = action_io.new_baked_action(obj, f"{obj.name}_StuntDouble", frames, channels)
     action["stunt_double"] = metadata
-    ad = obj.animation_data or obj.animation_data_create()
-    capture = find_track(obj, CAPTURE_TRACK_NAME)
-    if ad.action is not None:
-        capture = action_io.push_active_action_down(obj, CAPTURE_TRACK_NAME)
-        obj.stunt_double.moved_action = True
-    track = ad.nla_tracks.new(prev=capture) if capture is not None else ad.nla_tracks.new()
-    track.name = TRACK_NAME
-    strip = action_io.add_strip(track, action, obj, int(frames[0]), "Stunt Double")
+    _, track, strip = install_result(obj, action, frames[0], notes)
     strip.extrapolation = "NOTHING"
     strip.blend_type = "REPLACE"
     strip.use_auto_blend = False
     strip.blend_in, strip.blend_out = strip_blends(frames, blend_in, blend_out)
+    tracks.claim(obj, "result", action, strip)
     return action, track, strip
 
 
@@ -224,12 +240,9 @@ def strip_blends(frames: np.ndarray, blend_in: float, blend_out: float) -> tuple
     return bi, min(float(blend_out), span - bi)
 
 
-def clear(obj) -> bool:
+def clear(obj, notes: list | None = None) -> bool:
     """Remove the bake and, if the bake moved it, put the original action back as active."""
-    removed = remove_result(obj)
-    capture = find_track(obj, CAPTURE_TRACK_NAME)
-    if capture is not None and obj.stunt_double.moved_action and len(capture.strips) == 1:
-        action_io.restore_active_action(obj, capture)
-        obj.stunt_double.moved_action = False
-        removed = True
+    removed = remove_result(obj, notes)
+    if tracks.entry(obj, "capture") is not None or (obj.get(tracks.RECORD) is None and obj.stunt_double.moved_action):
+        removed = tracks.restore_capture(obj, notes) or removed
     return removed

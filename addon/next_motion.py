@@ -12,7 +12,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..sim.handoff import GroundAlignment, ground_alignment
-from . import action_io, bake, rig
+from . import action_io, bake, rig, tracks
 from .controller_layers import NextMotion, stand_in
 
 TRACK_NAME = "Stunt Double Next"
@@ -62,10 +62,10 @@ def prepare(scene, obj, base: rig.RigSamples, run, next_motion: NextMotion, blen
                     float(action_start), float(hi))
 
 
-def write(obj, prepared: NextBake, metadata: dict):
+def write(obj, prepared: NextBake, metadata: dict, notes: list | None = None):
     """Put the aligned copy on its track, directly under the result's track."""
     import bpy
-    remove(obj)
+    remove(obj, notes)
     source = bpy.data.actions[prepared.action_name]
     action = source.copy()
     action.name = f"{obj.name}_StuntDoubleNext"
@@ -75,9 +75,9 @@ def write(obj, prepared: NextBake, metadata: dict):
                                   alignment_yaw_deg=float(np.degrees(prepared.alignment.yaw)),
                                   alignment_shift=[float(v) for v in prepared.alignment.shift])
     ad = obj.animation_data
-    tracks = list(ad.nla_tracks)
+    stack = list(ad.nla_tracks)
     result = bake.find_track(obj)
-    below = tracks[tracks.index(result) - 1] if result is not None and tracks.index(result) > 0 else None
+    below = stack[stack.index(result) - 1] if result is not None and stack.index(result) > 0 else None
     track = ad.nla_tracks.new(prev=below) if below is not None else ad.nla_tracks.new()
     track.name = TRACK_NAME
     strip = action_io.add_strip(track, action, obj, int(np.floor(prepared.strip_start)), "Stunt Double Next")
@@ -90,9 +90,10 @@ def write(obj, prepared: NextBake, metadata: dict):
     strip.extrapolation = "HOLD_FORWARD"
     strip.use_auto_blend = False
     strip.blend_in = 0.0
+    tracks.claim(obj, "next", action, strip)
     return action, track, strip
 
 
-def remove(obj) -> bool:
-    """Delete the next-motion track and its aligned copy; True if there was one."""
-    return bake.remove_track(obj, TRACK_NAME)
+def remove(obj, notes: list | None = None) -> bool:
+    """Delete the next-motion strip (its track if nothing else is on it) and its aligned copy."""
+    return tracks.remove(obj, "next", notes)

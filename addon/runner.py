@@ -163,7 +163,7 @@ def next_bake(scene, obj, rig_samples, run, plan, s: SimSettings):
 
 
 def bake_character(obj, rig_samples, sim, run, s: SimSettings, started: float, extra_meta: dict | None = None,
-                   channels=None, plan=None, handoff=None):
+                   channels=None, plan=None, handoff=None, notes: list | None = None):
     """Write one figure's run onto its "Stunt Double" track and its last-run fields; (action, summary)."""
     frames, channels = channels if channels is not None else character_channels(rig_samples, run)
     if plan is not None:
@@ -180,15 +180,20 @@ def bake_character(obj, rig_samples, sim, run, s: SimSettings, started: float, e
             "root_bone": rig_samples.skeleton.names[0], "floor_height": float(sim.h.floor_height),
             "root_height_start": run.report.root_height_start, "root_height_end": run.report.root_height_end,
             "settings": _settings_record(s), **(extra_meta or {})}
-    action, _, _ = bake.write_bake(obj, rig_samples, frames, channels, s.blend_in, s.blend_out, meta)
+    own_notes = []
+    action, _, _ = bake.write_bake(obj, rig_samples, frames, channels, s.blend_in, s.blend_out, meta, own_notes)
     if handoff is not None:
         next_motion.write(obj, handoff, {"version": VERSION, "frame_start": rig_samples.frame_start,
-                                         "frame_end": rig_samples.frame_end})
+                                         "frame_end": rig_samples.frame_end}, own_notes)
+    if notes is not None:
+        notes.extend(own_notes)
+        own_notes = []  # the caller reports them
     summary = RunSummary(
         object_name=obj.name, frame_start=rig_samples.frame_start, frame_end=rig_samples.frame_end,
         mean_error_mm=run.report.mean_error * 1000, max_error_mm=run.report.max_error * 1000,
         foot_penetration_mm=run.report.foot_penetration * 1000,
-        seconds=time.perf_counter() - started, action_name=action.name, report=run.report.summary())
+        seconds=time.perf_counter() - started, action_name=action.name,
+        report=run.report.summary() + "".join(f". Note: {n}" for n in own_notes))
     props = obj.stunt_double
     props.last_mean_error = summary.mean_error_mm
     props.last_max_error = summary.max_error_mm
@@ -276,8 +281,10 @@ def _by_bone(glitches, names) -> dict:
 
 
 def _sample_without_previous_bake(scene, obj, frame_start: int, frame_end: int) -> rig.RigSamples:
-    """Sample the capture as the animator sees it, minus our own earlier result (and its next motion)."""
-    tracks = [t for t in (bake.find_track(obj), bake.find_track(obj, next_motion.TRACK_NAME)) if t is not None]
+    """Sample the capture as the animator sees it, minus our own earlier result (and its next motion).
+
+    Only our own strips are muted: whatever the user put on the same track still plays."""
+    tracks = bake.tracks.own_strips(obj)
     muted = [t.mute for t in tracks]
     for t in tracks:
         t.mute = True

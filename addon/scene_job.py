@@ -31,7 +31,7 @@ import numpy as np
 from ..sim import SimSettings, pipeline, quat
 from ..sim.errors import InvalidSetting, StuntDoubleError
 from ..sim.schedule import Impulse
-from . import action_io, bake, controller_layers, runner, scene_colliders
+from . import action_io, bake, controller_layers, runner, scene_colliders, tracks
 from .rotations import EULER_ORDERS, euler_compatible, matrix_to_euler, quat_compatible, quat_to_axis_angle
 
 PROP_GROUP = "Object Transforms"
@@ -311,16 +311,16 @@ class SceneJob:
         handoffs = [runner.next_bake(self.scene, o, r, run, plan, s)
                     for o, r, run, plan, s in zip(objects, self.rigs, runs, self.plans, self.settings)]
         # Everything is computed: from here on only writes, so a failure above changed nothing.
-        summaries = []
+        summaries, notes = [], []
         for o, r, sim, run, s, ch, plan, handoff in zip(objects, self.rigs, self.sim.characters, runs, self.settings,
                                                        channels, self.plans, handoffs):
             _, summary = runner.bake_character(o, r, sim, run, s, self.started, meta, channels=ch, plan=plan,
-                                               handoff=handoff)
+                                               handoff=handoff, notes=notes)
             summaries.append(summary)
         for p in props:
             write_prop_bake(self.scene.objects[p.obj_name], p, dict(meta, version=runner.VERSION,
                                                                     frame_start=self.frame_start,
-                                                                    frame_end=self.frame_end))
+                                                                    frame_end=self.frame_end), notes)
         self.timings["bake"] = time.perf_counter() - t
         self.summaries = summaries
         self.runs = runs
@@ -330,7 +330,8 @@ class SceneJob:
         text = (f"{first.report}" + (f"; {others}" if others else "")
                 + f". Scene: {len(self.names)} figure(s), {len(self.fits)} collider(s)"
                 + (f", {len(dynamic)} dynamic baked" if dynamic else "")
-                + (f", deepest static contact {self.penetration.max() * 1000:.1f} mm" if self.static_geom.any() else ""))
+                + (f", deepest static contact {self.penetration.max() * 1000:.1f} mm" if self.static_geom.any() else "")
+                + "".join(f". Note: {n}" for n in notes))
         return runner.RunSummary(first.object_name, first.frame_start, first.frame_end, first.mean_error_mm,
                                  first.max_error_mm, first.foot_penetration_mm, time.perf_counter() - self.started,
                                  first.action_name, text)
@@ -378,38 +379,29 @@ def _object_channels(obj, world: np.ndarray) -> list[action_io.Channel]:
     return ch
 
 
-def write_prop_bake(obj, p: PropBake, metadata: dict):
+def write_prop_bake(obj, p: PropBake, metadata: dict, notes: list | None = None):
     """A Dynamic collider's motion as a new action on its own "Stunt Double" track (held after the range)."""
-    bake.remove_result(obj)
+    bake.remove_result(obj, notes)
     action = action_io.new_baked_action(obj, f"{obj.name}_StuntDouble", p.frames, p.channels)
     action["stunt_double"] = metadata
-    ad = obj.animation_data or obj.animation_data_create()
-    capture = bake.find_track(obj, bake.CAPTURE_TRACK_NAME)
-    if ad.action is not None:
-        capture = action_io.push_active_action_down(obj, bake.CAPTURE_TRACK_NAME)
-        obj.stunt_double.moved_action = True
-    track = ad.nla_tracks.new(prev=capture) if capture is not None else ad.nla_tracks.new()
-    track.name = bake.TRACK_NAME
-    strip = action_io.add_strip(track, action, obj, int(p.frames[0]), "Stunt Double")
+    _, track, strip = bake.install_result(obj, action, p.frames[0], notes)
     strip.blend_type = "REPLACE"
     strip.use_auto_blend = False
     strip.extrapolation = "HOLD"  # before: the start pose; after: where it came to rest
+    tracks.claim(obj, "result", action, strip)
     obj.stunt_double.has_result = True
     return action
 
 
 def scene_run_of(obj) -> str | None:
-    track = bake.find_track(obj)
-    if track is None:
-        return None
-    for s in track.strips:
-        meta = s.action.get("stunt_double") if s.action is not None else None
-        if meta is not None and "scene_run" in meta:
-            return str(meta["scene_run"])
+    strip = bake.result_strip(obj)
+    meta = strip.action.get("stunt_double") if strip is not None and strip.action is not None else None
+    if meta is not None and "scene_run" in meta:
+        return str(meta["scene_run"])
     return None
 
 
-def clear_scene_run(obj) -> list[str]:
+def clear_scene_run(obj, notes: list | None = None) -> list[str]:
     """Clear every other object baked by the same scene run as ``obj``; the names cleared."""
     run = scene_run_of(obj)
     if run is None:
@@ -419,7 +411,7 @@ def clear_scene_run(obj) -> list[str]:
     for other in bpy.data.objects:
         if other is obj or scene_run_of(other) != run:
             continue
-        bake.clear(other)
+        bake.clear(other, notes)
         other.stunt_double.has_result = False
         cleared.append(other.name)
     return cleared

@@ -28,14 +28,17 @@ the original capture action active again"""
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
         # A scene run also baked other figures and dynamic props: they go with it.
-        others = scene_job.clear_scene_run(obj)
-        removed = bake.clear(obj) or bool(others)
+        notes: list[str] = []
+        others = scene_job.clear_scene_run(obj, notes)
+        removed = bake.clear(obj, notes) or bool(others)
         props = obj.stunt_double
         stale = props.has_result
         props.has_result = False
         if removed:
             also = f" and {', '.join(repr(n) for n in others)}" if others else ""
-            self.report({'INFO'}, f"Removed the Stunt Double result from '{obj.name}'{also}")
+            kept = "".join(f"; {n}" for n in notes)
+            self.report({'WARNING'} if notes else {'INFO'},
+                        f"Removed the Stunt Double result from '{obj.name}'{also}{kept}")
             return {'FINISHED'}
         if stale:
             self.report({'INFO'}, f"'{obj.name}' had no Stunt Double track left; reset its last-run info")

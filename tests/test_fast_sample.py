@@ -53,7 +53,9 @@ def push_capture_under_muted_bake(addon, obj, start: int, end: int):
                                  [aio.Channel(path, i, root, np.full(len(frames), 0.7)) for i in range(3)])
     track = obj.animation_data.nla_tracks.new(prev=capture)
     track.name = bake.TRACK_NAME
-    aio.add_strip(track, other, obj, start, "Stunt Double")
+    strip = aio.add_strip(track, other, obj, start, "Stunt Double")
+    other["stunt_double"] = {"frame_start": start, "frame_end": end}
+    addon.addon.tracks.claim(obj, "result", other, strip)  # the bake's own strip, as a real bake records it
     return track
 
 
