@@ -149,6 +149,23 @@ def _find_armature(name: str | None):
     return obj
 
 
+def _writable_file(option: str, given: str) -> str:
+    """The absolute path of an output file whose folder exists and is writable (else exit 2)."""
+    if given.startswith("//"):
+        if not bpy.data.filepath:
+            raise _Exit(2, f"{option} {given}: a // path is relative to the .blend file, which has never been saved")
+        given = bpy.path.abspath(given)
+    path = os.path.abspath(os.path.expanduser(given))
+    folder = os.path.dirname(path)
+    if os.path.isdir(path) or given.endswith(("/", os.sep)):
+        raise _Exit(2, f"{option} {given}: that is a folder; give a file name")
+    if not os.path.isdir(folder):
+        raise _Exit(2, f"{option} {given}: the folder {folder} does not exist")
+    if not os.access(folder, os.W_OK):
+        raise _Exit(2, f"{option} {given}: the folder {folder} is not writable")
+    return path
+
+
 def _scene_for(obj):
     scene = bpy.context.scene
     if scene is not None and obj.name in scene.objects:
@@ -177,6 +194,9 @@ def _handoff_props(args, props) -> dict:
         names = ", ".join(repr(a.name) for a in bpy.data.actions if not a.get("stunt_double")) or "none"
         raise _Exit(2, f"--next-action {args.next_action!r}: there is no such action (actions: {names})")
     frame = float(action.frame_range[0]) if args.next_frame is None else args.next_frame
+    lo, hi = (float(v) for v in action.frame_range)
+    if not lo <= frame <= hi:  # also NaN
+        raise _Exit(2, f"--next-frame {frame:g} lies outside {args.next_action!r}, which covers frames {lo:g}-{hi:g}")
     return {"end_target": 'NEXT_MOTION', "next_action": action, "next_frame": frame}
 
 
@@ -190,21 +210,20 @@ def _run(args) -> int:
     scene = _scene_for(obj)
     props = obj.stunt_double
 
+    # Every output is checked before anything runs or is saved.
     if args.output:
-        output = os.path.abspath(os.path.expanduser(args.output))
-        folder = os.path.dirname(output)
-        if not os.path.isdir(folder):
-            raise _Exit(2, f"--output {args.output}: the folder {folder} does not exist")
+        output = _writable_file("--output", args.output)
     elif bpy.data.filepath:
         output = bpy.data.filepath
+        if not os.access(os.path.dirname(output) or ".", os.W_OK):
+            raise _Exit(2, f"the folder of {output} is not writable, so the file cannot be saved in place: "
+                           "pass --output PATH")
     else:
         raise _Exit(2, "the file has never been saved, so it cannot be saved in place: pass --output PATH")
 
     preview_path = None
     if args.preview:  # issue 6: checked before the run, rendered after the save
-        preview_path = os.path.abspath(os.path.expanduser(args.preview))
-        if not os.path.isdir(os.path.dirname(preview_path)):
-            raise _Exit(2, f"--preview {args.preview}: the folder {os.path.dirname(preview_path)} does not exist")
+        preview_path = _writable_file("--preview", args.preview)
         if args.preview_frames < 1:
             raise _Exit(2, "--preview-frames must be at least 1")
 
@@ -223,7 +242,7 @@ def _run(args) -> int:
     for key, value in {**overrides, **handoff}.items():
         setattr(merged, key, value)
     try:
-        settings = runner.settings_from_props(merged)
+        settings = runner.settings_from_props(merged, owner=obj.name)
     except InvalidSetting as ex:
         raise _Exit(2, str(ex)) from None
 
@@ -231,7 +250,9 @@ def _run(args) -> int:
     try:
         for key, value in handoff.items():
             setattr(props, key, value)
-        runner.simulate(scene, obj, start, end, settings, report=lambda m: print(m, flush=True))
+        # Frame stepping evaluates the window's scene only: the armature's scene is made current for the run.
+        with _current_scene(scene):
+            runner.simulate(scene, obj, start, end, settings, report=lambda m: print(m, flush=True))
     except InvalidRange as ex:
         _restore(props, kept)
         raise _Exit(2, str(ex)) from None
@@ -255,11 +276,32 @@ def _run(args) -> int:
     if preview_path is not None:  # issue 6
         from . import preview
         try:
-            preview.render_contact_sheet(scene, obj, preview_path, frames=args.preview_frames,
-                                         report=lambda m: print(m, flush=True))
+            with _current_scene(scene):
+                preview.render_contact_sheet(scene, obj, preview_path, frames=args.preview_frames,
+                                             report=lambda m: print(m, flush=True))
         except (StuntDoubleError, OSError, RuntimeError) as ex:
             raise _Exit(1, f"rendering the preview {preview_path} failed: {str(ex).strip()}") from None
     return 0
+
+
+class _current_scene:
+    """Make ``scene`` the window's scene for a while (frame_set only evaluates the active one)."""
+
+    def __init__(self, scene) -> None:
+        self.scene = scene
+        self.window = bpy.context.window or next(iter(bpy.context.window_manager.windows), None)
+        self.previous = None
+
+    def __enter__(self):
+        if self.window is not None and self.window.scene != self.scene:
+            self.previous = self.window.scene
+            self.window.scene = self.scene
+        return self
+
+    def __exit__(self, *exc):
+        if self.previous is not None:
+            self.window.scene = self.previous
+        return False
 
 
 def main(argv: list[str]) -> int:

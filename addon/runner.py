@@ -9,7 +9,7 @@ import numpy as np
 from ..sim import SimSettings, pipeline
 from ..sim.errors import InvalidSetting, StuntDoubleError
 from ..sim.schedule import Impulse, StrengthSchedule, control_frames
-from . import animated, bake, controller_layers, next_motion, rig
+from . import animated, bake, controller_layers, next_motion, pending, rig
 
 VERSION = "0.1.0"
 
@@ -31,8 +31,31 @@ class RunSummary:
                 f"{self.report}")
 
 
-def settings_from_props(props) -> SimSettings:
-    """The object's Stunt Double properties as validated simulation settings."""
+def settings_from_props(props, owner: str | None = None) -> SimSettings:
+    """The object's Stunt Double properties as validated simulation settings.
+
+    A bad value is refused naming the object and the setting as the sidebar shows it."""
+    try:
+        return _settings(props)
+    except InvalidSetting as ex:
+        owner = owner or getattr(getattr(props, "id_data", None), "name", None)
+        raise InvalidSetting(_in_user_terms(str(ex), owner)) from None
+
+
+def _in_user_terms(message: str, owner: str | None) -> str:
+    import re
+    try:
+        from .properties import StuntDoubleSettings
+        rna = StuntDoubleSettings.bl_rna.properties
+    except (ImportError, AttributeError):
+        rna = {}
+    match = re.match(r"(\w+)=", message)
+    if match and match.group(1) in rna:
+        message = f"{rna[match.group(1)].name} ({match.group(1)}){message[len(match.group(1)):]}"
+    return f"'{owner}': {message}" if owner else message
+
+
+def _settings(props) -> SimSettings:
     return SimSettings(
         body_mass=props.body_mass, joint_stiffness=props.joint_stiffness, joint_damping=props.joint_damping,
         root_stiffness=props.root_stiffness, root_damping=props.root_damping,
@@ -97,6 +120,13 @@ class SimulationJob:
         self.settings = settings
         self.timings: dict[str, float] = {}
         self.scene_job = None
+        self.warnings: list[str] = []
+        check_can_play(obj)
+        # Sampling may step frames: un-keyed edits are put back, whether the run goes on or is refused here.
+        with pending.kept(scene), mujoco_warnings(self.warnings):
+            self._build(scene, obj, frame_start, frame_end, settings, impulses, scene_mode)
+
+    def _build(self, scene, obj, frame_start, frame_end, settings, impulses, scene_mode) -> None:
         # Other enabled armatures or collider objects: the whole stunt scene simulates together.
         if scene_mode is None:
             from . import scene_job
@@ -124,13 +154,25 @@ class SimulationJob:
 
     def step(self, control_steps: int = 25) -> bool:
         """Advance; True while there is more to simulate."""
-        if self.scene_job is not None:
-            return self.scene_job.step(control_steps)
-        return self.sim.advance(control_steps)
+        with mujoco_warnings(self.warnings):
+            if self.scene_job is not None:
+                return self.scene_job.step(control_steps)
+            return self.sim.advance(control_steps)
 
     def finish(self, obj) -> RunSummary:
+        summary = self._finish(obj)
+        if self.warnings:
+            import dataclasses
+            text = "; ".join(dict.fromkeys(self.warnings))
+            summary = dataclasses.replace(summary, report=f"{summary.report}. MuJoCo warned: {text}")
+        return summary
+
+    def _finish(self, obj) -> RunSummary:
         if self.scene_job is not None:
-            return self.scene_job.finish(obj)
+            while self.step(1000):
+                pass
+            with pending.kept(self.scene):
+                return self.scene_job.finish(obj)
         while self.step(1000):
             pass
         self.timings["simulate"] = self.sim.wall_time
@@ -138,11 +180,41 @@ class SimulationJob:
         run = pipeline.finish(self.sim)
         self.timings["measure"] = time.perf_counter() - t
         t = time.perf_counter()
-        handoff = next_bake(self.scene, obj, self.rig, run, self.plan, self.settings)
+        with pending.kept(self.scene):  # the next motion is sampled on a stand-in, stepping frames
+            handoff = next_bake(self.scene, obj, self.rig, run, self.plan, self.settings)
         action, summary = bake_character(obj, self.rig, self.sim, run, self.settings, self.started,
                                          plan=self.plan, handoff=handoff)
         self.timings["bake"] = time.perf_counter() - t
         return summary
+
+
+def check_can_play(obj) -> None:
+    """Refuse, before anything is sampled, what would bake a wrong or invisible result."""
+    if getattr(obj, "type", None) == 'ARMATURE' and obj.data.pose_position == 'REST':
+        raise InvalidSetting(f"'{obj.name}' shows its Rest Position, so its capture cannot be read: set the "
+                             "armature to Pose Position (Object Data properties > Pose Position)")
+    ad = getattr(obj, "animation_data", None)
+    if ad is not None and not ad.use_nla:
+        raise InvalidSetting(f"the NLA of '{obj.name}' is switched off, so a baked track could not play: turn it "
+                             "on (the checkbox beside the object in the NLA editor)")
+
+
+class mujoco_warnings:
+    """MuJoCo's warnings go into ``sink`` (the run's report) instead of MUJOCO_LOG.TXT in the working folder."""
+
+    def __init__(self, sink: list) -> None:
+        self.sink = sink
+
+    def __enter__(self):
+        import mujoco
+        self.previous = mujoco.get_mju_user_warning()
+        mujoco.set_mju_user_warning(lambda msg: self.sink.append(str(msg).strip()))
+        return self
+
+    def __exit__(self, *exc):
+        import mujoco
+        mujoco.set_mju_user_warning(self.previous)
+        return False
 
 
 def character_channels(samples: rig.RigSamples, run) -> tuple[np.ndarray, list]:

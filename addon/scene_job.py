@@ -71,6 +71,7 @@ class SceneJob:
         self.objects = scene_armatures(scene, obj)
         self.names = [o.name for o in self.objects]
         for o in self.objects[1:]:
+            runner.check_can_play(o)
             if o.mode == 'EDIT':
                 raise StuntDoubleError(f"'{o.name}' is in Edit Mode: switch it to Object or Pose Mode first")
             ad = o.animation_data

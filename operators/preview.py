@@ -5,7 +5,7 @@ import bpy
 from bpy.props import IntProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper
 
-from ..addon import preview
+from ..addon import pending, preview
 from ..sim.errors import StuntDoubleError
 from .simulate import check_editable, invoke_file_browser, poll_active_object, requested_output_path
 
@@ -51,9 +51,10 @@ capture (blue, left) beside the simulation (orange, right) in every cell. The sc
             return {'CANCELLED'}
         try:
             check_editable(obj)
-            result = preview.render_contact_sheet(context.scene, obj, path, frames=self.frames,
-                                                  resolution=(self.resolution_x, self.resolution_y),
-                                                  columns=self.columns)
+            with pending.kept(context.scene):  # the render steps frames: un-keyed edits are put back
+                result = preview.render_contact_sheet(context.scene, obj, path, frames=self.frames,
+                                                      resolution=(self.resolution_x, self.resolution_y),
+                                                      columns=self.columns)
         except StuntDoubleError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}

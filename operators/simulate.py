@@ -92,8 +92,17 @@ def invoke_file_browser(op, context, event, suffix: str):
 
 def requested_output_path(op, what: str) -> str | None:
     """The exporter's absolute output path, or None after reporting that none was given."""
+    import os
     if not op.filepath:
         op.report({'ERROR'}, f"no file path given: choose where to write {what}")
+        return None
+    if op.filepath.startswith("//") and not bpy.data.filepath:
+        op.report({'ERROR'}, f"'{op.filepath}' is relative to the .blend file, which has never been saved: save the "
+                             f"file first or choose an absolute path for {what}")
+        return None
+    path = bpy.path.abspath(op.filepath)
+    if os.path.isdir(path) or op.filepath.endswith(("/", "\\")):
+        op.report({'ERROR'}, f"'{op.filepath}' is a folder: give a file name for {what}")
         return None
     return resolve_output_path(op.filepath, op.filename_ext)
 

@@ -36,13 +36,16 @@ class InvalidSetting(StuntDoubleError):
 class SimulationDiverged(StuntDoubleError):
     """The physics blew up (NaN or runaway velocity) at a known frame."""
 
-    def __init__(self, frame: float, reason: str) -> None:
+    ADVICE = {
+        "MANUAL": "Lower the joint or root stiffness, raise the damping, or shorten the range",
+        "ADAPTIVE": "Lengthen the settling time, lower the joint or root strength, or shorten the range",
+    }
+
+    def __init__(self, frame: float, reason: str, gain_mode: str = "MANUAL") -> None:
         self.frame = frame
         self.reason = reason
-        super().__init__(
-            f"simulation diverged at frame {frame:g} ({reason}); nothing was baked. "
-            "Lower the joint or root stiffness, raise the damping, or shorten the range"
-        )
+        advice = self.ADVICE.get(gain_mode, self.ADVICE["MANUAL"])
+        super().__init__(f"simulation diverged at frame {frame:g} ({reason}); nothing was baked. {advice}")
 
 
 class SimulationCancelled(StuntDoubleError):

@@ -3,7 +3,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
+import numpy as np
+
 from .errors import InvalidSetting
+
+
+def _float32_bound(value, low, high) -> bool:
+    """Blender stores float settings in float32: 0.02 arrives as 0.0199999995. That is the bound itself."""
+    v = np.float32(value)
+    return bool(np.isfinite(v) and (v == np.float32(low) or v == np.float32(high)))
 
 
 @dataclass(frozen=True)
@@ -66,7 +74,7 @@ class SimSettings:
             if f.name in self._BOUNDS:
                 value = getattr(self, f.name)
                 low, high = self._BOUNDS[f.name]
-                if not (low <= value <= high):  # also rejects NaN
+                if not (low <= value <= high) and not _float32_bound(value, low, high):  # also rejects NaN
                     raise InvalidSetting.bounds(f.name, value, low, high)
 
     @property

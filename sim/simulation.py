@@ -277,6 +277,8 @@ class Simulation:
             if imp.bone not in self.h.skeleton.index:
                 raise InvalidSetting.choice("impulse bone", imp.bone, self.h.skeleton.names)
             k = int(round((imp.frame - self.ref.frame_start) / self.ref.fps / self.ref.dt))
+            if k == self.ref.steps:  # after the last control step but inside the range: that step takes it
+                k -= 1
             if not 0 <= k < self.ref.steps:
                 raise InvalidSetting(f"impulse at frame {imp.frame:g} lies outside the simulated range")
             body = int(self.h.body_ids[self.h.skeleton.index[imp.bone]])
@@ -880,7 +882,7 @@ class Simulation:
             self._diverged("runaway velocity")
 
     def _diverged(self, reason: str) -> None:
-        raise SimulationDiverged(float(self.ref.frame_of_step(self.k)), reason)
+        raise SimulationDiverged(float(self.ref.frame_of_step(self.k)), reason, self.settings.gain_mode)
 
     def run(self, progress: ProgressCallback | None = None, chunk: int = 50) -> SimResult:
         while self.advance(chunk):
