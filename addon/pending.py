@@ -40,27 +40,70 @@ def snapshot(scene) -> list:
     return snap
 
 
-def restore(scene, snap: list) -> None:
+def edits(snap: list) -> list:
+    """What differs now from ``snap``: the un-keyed edits a re-evaluation threw away, as
+    (object name, {channel: value}, {channel: (bone rows, values)})."""
     import bpy
+    out = []
     for name, own, bones in snap:
         obj = bpy.data.objects.get(name)
         if obj is None:
             continue
-        for channel, value in own.items():
-            if not np.array_equal(np.array(getattr(obj, channel), dtype=np.float32), value):
-                setattr(obj, channel, value.tolist())
+        own_changed = {c: v for c, v in own.items() if not np.array_equal(np.array(getattr(obj, c), dtype=np.float32), v)}
+        bone_changed = {}
         if bones is not None and obj.pose is not None and len(obj.pose.bones) * 3 == len(bones["location"]):
-            now = _read(obj.pose.bones, len(obj.pose.bones))
-            for channel, value in bones.items():
-                if not np.array_equal(now[channel], value):
-                    obj.pose.bones.foreach_set(channel, value)
+            n = len(obj.pose.bones)
+            now = _read(obj.pose.bones, n)
+            for c, v in bones.items():
+                rows = np.flatnonzero((now[c].reshape(n, -1) != v.reshape(n, -1)).any(axis=1))
+                if len(rows):
+                    bone_changed[c] = (rows, v.reshape(n, -1)[rows])
+        if own_changed or bone_changed:
+            out.append((name, own_changed, bone_changed))
+    return out
+
+
+def apply(changes: list) -> None:
+    """Write ``edits`` back: only the channels (and bones) the user had changed."""
+    import bpy
+    for name, own, bones in changes:
+        obj = bpy.data.objects.get(name)
+        if obj is None:
+            continue
+        for c, v in own.items():
+            setattr(obj, c, v.tolist())
+        if bones and obj.pose is not None:
+            n = len(obj.pose.bones)
+            now = _read(obj.pose.bones, n)
+            for c, (rows, values) in bones.items():
+                if rows.max() >= n:
+                    continue
+                arr = now[c].reshape(n, -1)
+                arr[rows] = values
+                obj.pose.bones.foreach_set(c, arr.ravel())
             obj.update_tag()
 
 
 @contextmanager
-def kept(scene):
+def kept(scene, into: list | None = None):
+    """Put back the un-keyed edits that stepping frames inside the block threw away; ``into`` receives them
+    (to put back again with ``settled`` after the NLA changed)."""
     snap = snapshot(scene)
     try:
         yield
     finally:
-        restore(scene, snap)
+        changes = edits(snap)
+        apply(changes)
+        if into is not None:
+            into.extend(changes)
+
+
+def settled(scene, changes: list) -> None:
+    """Let Blender re-evaluate the changed NLA now, then put ``changes`` back on top (a later update of its
+    own would otherwise overwrite them)."""
+    import bpy
+    if not changes:
+        return
+    if bpy.context.scene == scene and bpy.context.view_layer is not None:
+        bpy.context.view_layer.update()
+    apply(changes)

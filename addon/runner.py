@@ -121,9 +121,10 @@ class SimulationJob:
         self.timings: dict[str, float] = {}
         self.scene_job = None
         self.warnings: list[str] = []
+        self.edits: list = []
         check_can_play(obj)
         # Sampling may step frames: un-keyed edits are put back, whether the run goes on or is refused here.
-        with pending.kept(scene), mujoco_warnings(self.warnings):
+        with pending.kept(scene, self.edits), mujoco_warnings(self.warnings):
             self._build(scene, obj, frame_start, frame_end, settings, impulses, scene_mode)
 
     def _build(self, scene, obj, frame_start, frame_end, settings, impulses, scene_mode) -> None:
@@ -161,6 +162,7 @@ class SimulationJob:
 
     def finish(self, obj) -> RunSummary:
         summary = self._finish(obj)
+        pending.settled(self.scene, self.edits)  # the new NLA re-evaluates: un-keyed edits go back on top
         if self.warnings:
             import dataclasses
             text = "; ".join(dict.fromkeys(self.warnings))
@@ -171,8 +173,7 @@ class SimulationJob:
         if self.scene_job is not None:
             while self.step(1000):
                 pass
-            with pending.kept(self.scene):
-                return self.scene_job.finish(obj)
+            return self.scene_job.finish(obj)
         while self.step(1000):
             pass
         self.timings["simulate"] = self.sim.wall_time
@@ -180,8 +181,7 @@ class SimulationJob:
         run = pipeline.finish(self.sim)
         self.timings["measure"] = time.perf_counter() - t
         t = time.perf_counter()
-        with pending.kept(self.scene):  # the next motion is sampled on a stand-in, stepping frames
-            handoff = next_bake(self.scene, obj, self.rig, run, self.plan, self.settings)
+        handoff = next_bake(self.scene, obj, self.rig, run, self.plan, self.settings)
         action, summary = bake_character(obj, self.rig, self.sim, run, self.settings, self.started,
                                          plan=self.plan, handoff=handoff)
         self.timings["bake"] = time.perf_counter() - t
