@@ -13,7 +13,7 @@ import numpy as np
 
 from ..sim import pipeline
 from ..sim.body_parts import GROUPS, bone_groups, recognise
-from ..sim.errors import InvalidSetting
+from ..sim.errors import InvalidSetting, StuntDoubleError
 from ..sim.layers import ControllerLayer, MixedTargets, joint_mask_from_groups
 from ..sim.reference import Reference
 from ..sim.schedule import control_frames
@@ -51,6 +51,13 @@ def check_props(obj) -> None:
         if layer.mute:
             continue
         what = f"controller layer {n} ('{layer.name}') of '{obj.name}'"
+        for prop, label in (("frame_offset", "Offset"), ("speed", "Speed"), ("weight", "Weight"),
+                            ("gain_scale", "Gain Scale")):
+            value = float(getattr(layer, prop))
+            if not np.isfinite(value):
+                raise InvalidSetting(f"{what}: its {label} is {value:g}; give it a number")
+        if not float(layer.speed) > 0.0:
+            raise InvalidSetting(f"{what}: its Speed is {float(layer.speed):g}; it must be above 0")
         if layer.source == 'ACTION' and layer.action is None:
             raise InvalidSetting(f"{what} has no action: pick one, or set its source to Evaluated Animation")
         if layer.source == 'ACTION':
@@ -62,6 +69,8 @@ def check_props(obj) -> None:
     if props.layers and all(l.mute for l in props.layers) and props.end_target == 'CAPTURE':
         return
     if props.end_target == 'NEXT_MOTION':
+        if not np.isfinite(float(props.next_frame)):
+            raise InvalidSetting(f"the next frame of '{obj.name}' is {float(props.next_frame):g}; give it a number")
         if props.next_action is None:
             raise InvalidSetting(f"'{obj.name}' ends into a next motion but none is chosen: pick the Next Motion "
                                  "action, or set End Into to Capture")
@@ -99,26 +108,46 @@ def _collection_bones(obj, name: str) -> set[str] | None:
 
 @contextmanager
 def stand_in(scene, obj, action):
-    """A temporary object on the armature's data playing ``action`` in the armature's place."""
+    """A temporary object on the armature's data playing ``action`` in the armature's place.
+
+    An action shorter than a frame (a held pose, one key) plays from a temporary copy whose manual frame
+    range spans one frame, so it can be sampled like any other. Errors name the action and the armature,
+    never the stand-in."""
     import bpy
     tmp = bpy.data.objects.new(obj.name + STAND_IN_SUFFIX, obj.data)
+    played, copy = action, None
+    lo, hi = (float(v) for v in action.frame_range)
+    if hi - lo < 1.0:
+        copy = played = action.copy()
+        copy.use_fake_user = False
+        copy.use_frame_range = True
+        copy.frame_start, copy.frame_end = np.floor(lo), np.floor(lo) + 1.0
     try:
         scene.collection.objects.link(tmp)
         tmp.matrix_world = obj.matrix_world.copy()
         action_io.ensure_pose(tmp)
         for name, mode in _rotation_modes(action, obj).items():
             tmp.pose.bones[name].rotation_mode = mode
-        slot = action_io.action_slot_for(action, obj)
+        slot = action_io.action_slot_for(played, obj)
         ad = tmp.animation_data_create()
-        ad.action = action
+        ad.action = played
         if slot is not None and ad.action_slot != slot:
             ad.action_slot = slot
-        yield tmp
+        try:
+            yield tmp
+        except StuntDoubleError as ex:
+            text = str(ex).replace(f"'{tmp.name}'", f"'{obj.name}' playing action '{action.name}'")
+            if copy is not None:
+                text = text.replace(f"'{copy.name}'", f"'{action.name}'")
+            ex.args = (text,)
+            raise
     finally:
         ad = tmp.animation_data
         if ad is not None and ad.action is not None:
             ad.action = None
         bpy.data.objects.remove(tmp, do_unlink=True)
+        if copy is not None and copy.users == 0:
+            bpy.data.actions.remove(copy)
 
 
 def _rotation_modes(action, obj) -> dict[str, str]:
@@ -159,6 +188,7 @@ def sample_motion(scene, obj, base: rig.RigSamples, action, offset: float, speed
         return f0 + offset + (f - f0) * speed
     if action is not None:
         a_lo, a_hi = (int(np.floor(v)) for v in action.frame_range)
+        a_hi = max(a_hi, a_lo + 1)  # a held pose: its stand-in plays one frame (see stand_in)
     else:
         lo, hi = rig.animation_range(obj)
         a_lo, a_hi = int(np.ceil(lo)), int(np.floor(hi))

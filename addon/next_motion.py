@@ -40,8 +40,9 @@ def prepare(scene, obj, base: rig.RigSamples, run, next_motion: NextMotion, blen
     to_arm = bake.affine_inverse(objm) @ align.matrix() @ objm
     lo, hi = action.frame_range
     action_start = next_motion.frame - blend_out
-    first = int(max(np.floor(lo), np.floor(action_start)))
-    last = int(max(np.ceil(hi), first + 1))
+    top = int(np.ceil(hi)) if hi - lo >= 1.0 else int(np.floor(lo)) + 1  # a held pose plays one frame
+    first = min(int(max(np.floor(lo), np.floor(action_start))), top - 1)  # at least two frames, inside
+    last = int(max(top, first + 1))
     with stand_in(scene, obj, action) as tmp:
         samples = rig.sample_rig(scene, tmp, first, last)
     # The simulated root carries the turn and shift: the result's strip keys the same channels, so its

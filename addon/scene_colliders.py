@@ -191,10 +191,10 @@ def scene_fits(scene, frame_start: int, frame_end: int) -> list[Fit]:
         return []
     muted = []
     for obj in objects:
-        track = bake.find_track(obj)
-        if track is not None and not track.mute:
-            track.mute = True
-            muted.append(track)
+        strip = bake.result_strip(obj)  # only our own strip: the user's strips beside it still play
+        if strip is not None and not strip.mute:
+            strip.mute = True
+            muted.append(strip)
     current = scene.frame_current, scene.frame_subframe
     try:
         frames = np.arange(int(frame_start), int(frame_end) + 1)
@@ -210,8 +210,12 @@ def scene_fits(scene, frame_start: int, frame_end: int) -> list[Fit]:
         depsgraph = bpy.context.evaluated_depsgraph_get()
         fits = []
         for obj in objects:
+            path = paths.get(obj.name)
+            if not np.all(np.isfinite(_world_matrix(obj))) or (path is not None and not np.all(np.isfinite(path))):
+                raise InvalidSetting(f"collider '{obj.name}' has a location, rotation or scale that is not a number "
+                                     "(NaN or infinite): give it real values")
             try:
-                fit = fit_object(obj, depsgraph, frames, paths.get(obj.name))
+                fit = fit_object(obj, depsgraph, frames, path)
                 fits.extend(fit if isinstance(fit, list) else [fit])
             except InvalidSetting as ex:
                 if str(ex) == "mirrored":

@@ -378,6 +378,8 @@ class Simulation:
         m, d, t, g = self.model, self.data, self.targets, self.gains
         nj = self._nj
         phase = self._recover_phase(k) if k >= self.recover_start else 0.0
+        if phase > 0.0 and not g.omega_all.any():
+            phase = 0.0  # no stiffness anywhere (Manual 0 Hz) leaves nothing to recover with: a ragdoll stays one
         if phase > 0.0 and self._recover_from is None:
             self._seed_model(np.ones(nj, dtype=bool), k, root=True)
             self._recover_from = (self.eps.copy(), self.deps.copy(), k)
@@ -996,6 +998,12 @@ class SceneSimulation:
         self.model, self.data, self.ref = first.model, first.data, first.ref
         self.k = 0
         self.wall_time = 0.0
+        # Kinematic movers go where their animation puts them (a jump is theirs to make): only the rest of the
+        # world can run away.
+        free = np.ones(self.model.nv, dtype=bool)
+        for name in movers.paths:
+            free[world.dof_adr[name]:world.dof_adr[name] + 6] = False
+        self._checked = None if free.all() else np.flatnonzero(free)
         self.movers.drive(self.data, 0)
         mujoco.mj_forward(self.model, self.data)
         self.movers.record(self.data, 0)
@@ -1022,7 +1030,7 @@ class SceneSimulation:
                 c.k = k1
             if d.time < first._expected_time(k1):
                 first._diverged("MuJoCo found non-finite state and reset it")
-            if not np.abs(qvel).max() <= MAX_SPEED:  # NaN fails the test too
+            if not np.abs(qvel if self._checked is None else qvel[self._checked]).max() <= MAX_SPEED:  # NaN too
                 first._diverged("runaway velocity")
             for c in characters:
                 c._record(k1)

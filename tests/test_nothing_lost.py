@@ -431,3 +431,133 @@ def test_cli_bad_next_frame_exits_2(walk, addon, tmp_path, capsys, frame):
                      "--next-action", walk.animation_data.action.name, "--next-frame", frame,
                      "--output", str(tmp_path / "o.blend")])
     assert code == 2, capsys.readouterr().err
+
+
+# Valid input, right words: layers, hand-off, scene -----------------------------------------------------
+
+def _held_pose(obj, name="Held"):
+    """A one-key action holding the armature's rest-frame pose (every bone keyed at frame 1)."""
+    act = bpy.data.actions.new(name)
+    keep = obj.animation_data.action
+    obj.animation_data.action = act
+    for pb in obj.pose.bones:
+        pb.keyframe_insert("rotation_quaternion" if pb.rotation_mode == 'QUATERNION' else "rotation_euler", frame=1)
+    obj.animation_data.action = keep
+    return act
+
+
+def test_next_motion_at_its_last_frame_with_no_blend_out(walk, mod):
+    props = walk.stunt_double
+    props.end_target, props.next_action = 'NEXT_MOTION', walk.animation_data.action
+    props.next_frame, props.blend_out = walk.animation_data.action.frame_range[1], 0.0
+    simulate()
+    assert mod("tracks").find_strip(walk, "next") is not None
+
+
+def test_one_key_action_as_a_layer_and_as_the_next_motion(walk):
+    held = _held_pose(walk)
+    assert bpy.ops.stunt_double.layer_add() == {"FINISHED"}
+    layer = walk.stunt_double.layers[0]
+    layer.source, layer.action = 'ACTION', held
+    simulate()
+    props = walk.stunt_double
+    props.end_target, props.next_action, props.next_frame = 'NEXT_MOTION', held, 1.0
+    simulate()
+    assert [a.name for a in bpy.data.actions if a.name.startswith("Held")] == ["Held"]  # no stand-in copy left
+
+
+def test_layer_messages_never_name_the_stand_in(walk):
+    broken = _held_pose(walk, "Broken")
+    for f in (1, 60):
+        walk.animation_data.action = broken
+        pb = walk.pose.bones["mixamorig:Spine"]
+        attr = "rotation_quaternion" if pb.rotation_mode == 'QUATERNION' else "rotation_euler"
+        value = list(getattr(pb, attr))
+        value[0] = float("nan")
+        setattr(pb, attr, value)
+        pb.keyframe_insert(attr, frame=f)
+    walk.animation_data.action = bpy.data.actions["walk"]
+    assert bpy.ops.stunt_double.layer_add() == {"FINISHED"}
+    layer = walk.stunt_double.layers[0]
+    layer.source, layer.action = 'ACTION', broken
+    text = refuse("'walk' playing action 'Broken'")
+    assert "sampler" not in text
+
+
+@pytest.mark.parametrize("prop", ["frame_offset", "speed", "weight", "gain_scale"])
+def test_nan_layer_setting_is_refused_in_words(walk, prop):
+    assert bpy.ops.stunt_double.layer_add() == {"FINISHED"}
+    setattr(walk.stunt_double.layers[0], prop, float("nan"))
+    text = refuse("controller layer 1")
+    assert "not a number" in text or "nan" in text
+
+
+def test_adaptive_divergence_advice_names_adaptive_settings(addon):
+    errors = importlib.import_module(addon.__name__ + ".sim.errors")
+    adaptive = str(errors.SimulationDiverged(12.0, "runaway velocity", "ADAPTIVE"))
+    manual = str(errors.SimulationDiverged(12.0, "runaway velocity", "MANUAL"))
+    assert "settling time" in adaptive and "stiffness" not in adaptive and "damping" not in adaptive
+    assert "stiffness" in manual
+
+
+def _second_figure(tmp_path, name="Other"):
+    path = tmp_path / "other.bvh"
+    synth_bvh.write_bvh(synth_bvh.generate(motion="walk", duration=2.0, fps=30, naming="mixamo"), path)
+    active = bpy.context.view_layer.objects.active
+    other = import_bvh(path, 1.0)
+    other.name = name
+    other.location.x = 3.0
+    other.stunt_double.enabled = True
+    for o in bpy.context.view_layer.objects:
+        o.select_set(o is active)
+    bpy.context.view_layer.objects.active = active
+    return other
+
+
+def test_bad_setting_on_another_figure_names_that_figure(walk, tmp_path):
+    other = _second_figure(tmp_path)
+    other.stunt_double.body_mass = float("nan")
+    text = refuse("'Other'")
+    assert "Body Mass" in text
+
+
+def test_other_figure_in_rest_position_is_refused(walk, tmp_path):
+    other = _second_figure(tmp_path)
+    other.data.pose_position = 'REST'
+    refuse("'Other' shows its Rest Position")
+
+
+def _box(name, location, role):
+    mesh = bpy.data.meshes.new(name)
+    v = [(x, y, z) for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)]
+    mesh.from_pydata(v, [], [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)])
+    obj = bpy.data.objects.new(name, mesh)
+    bpy.context.scene.collection.objects.link(obj)
+    obj.location = location
+    obj.scale = (0.3, 0.3, 0.3)
+    obj.stunt_double_collider.role = role
+    return obj
+
+
+def test_nan_collider_location_is_refused(walk):
+    box = _box("Crate", (5.0, 5.0, 0.15), 'STATIC')
+    box.location.x = float("nan")
+    refuse("collider 'Crate'")
+
+
+def test_far_kinematic_mover_may_jump(walk):
+    mover = _box("Teleporter", (50.0, 50.0, 0.15), 'KINEMATIC')
+    for f, x in ((1, 50.0), (20, 50.0), (21, 150.0), (60, 150.0)):
+        mover.location.x = x
+        mover.keyframe_insert("location", frame=f)
+    simulate()
+
+
+def test_manual_zero_stiffness_reaches_the_end(empty_file, shared_data):
+    """The UI allows 0 Hz: the figure goes limp, and the recover window has nothing to stiffen (no divergence)."""
+    from blend_helpers import clip_range
+    obj = import_bvh(shared_data / "bvh" / "bandai_namco_dataset1" / "dataset-1_walk_normal_001.bvh")
+    props = obj.stunt_double
+    props.gain_mode, props.joint_stiffness, props.root_stiffness = "MANUAL", 0.0, 0.0
+    start, end = clip_range(obj)
+    simulate(start, min(end, start + 150))
