@@ -30,7 +30,7 @@ import numpy as np
 from bpy.app.handlers import persistent
 from bpy.props import BoolProperty, FloatProperty, FloatVectorProperty, IntProperty, PointerProperty
 
-from . import bake
+from . import bake, pending
 
 # Colours of the error ramp: small -> medium -> large.
 GREEN = (0.15, 0.9, 0.25, 1.0)
@@ -112,10 +112,10 @@ last_draw: dict = {}       # what the last draw call drew (for tests and diagnos
 
 def bake_key(obj):
     """Identity of the object's current bake, or None when it has none."""
-    track = bake.find_track(obj)
-    if track is None or len(track.strips) == 0 or track.strips[0].action is None:
+    strip = bake.result_strip(obj)
+    if strip is None or strip.action is None:
         return None
-    action = track.strips[0].action
+    action = strip.action
     meta = action.get("stunt_double")
     if meta is None:
         return None
@@ -143,22 +143,25 @@ def sample_capture(scene, obj) -> "CaptureSamples | None":
     ad = obj.animation_data
     if ad is not None and ad.use_tweak_mode:
         return None
-    track = bake.find_track(obj)
-    start, end = key[1], key[2]
+    track = bake.result_strip(obj)  # only our strip is muted: the user's strips beside it still play
+    # The frames the strip really covers, whatever the metadata claims (this runs on the UI thread).
+    start = max(key[1], int(np.floor(track.frame_start)))
+    end = max(start, min(key[2], int(np.ceil(track.frame_end))))
     frames = range(start, end + 1)
     nb = len(obj.pose.bones)
     heads = np.empty((len(frames), nb, 3))
     tails = np.empty((len(frames), nb, 3))
     muted = track.mute
     current = scene.frame_current, scene.frame_subframe
-    track.mute = True
-    try:
-        for i, f in enumerate(frames):
-            scene.frame_set(f)
-            heads[i], tails[i] = _pose_world(obj)
-    finally:
-        track.mute = muted
-        scene.frame_set(current[0], subframe=current[1])
+    with pending.kept(scene):  # stepping frames must not throw away un-keyed edits
+        track.mute = True
+        try:
+            for i, f in enumerate(frames):
+                scene.frame_set(f)
+                heads[i], tails[i] = _pose_world(obj)
+        finally:
+            track.mute = muted
+            scene.frame_set(current[0], subframe=current[1])
     samples = CaptureSamples(key, start, [pb.name for pb in obj.pose.bones], heads, tails)
     _cache[obj.name] = samples
     return samples

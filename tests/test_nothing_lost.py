@@ -561,3 +561,12 @@ def test_manual_zero_stiffness_reaches_the_end(empty_file, shared_data):
     props.gain_mode, props.joint_stiffness, props.root_stiffness = "MANUAL", 0.0, 0.0
     start, end = clip_range(obj)
     simulate(start, min(end, start + 150))
+
+
+def test_capture_ghost_samples_only_the_frames_the_strip_covers(walk, addon, mod):
+    simulate()
+    action = mod("bake").result_strip(walk).action
+    meta = action["stunt_double"]
+    meta["frame_start"], meta["frame_end"] = -15000, 15000  # whatever the metadata claims
+    samples = mod("overlay").ensure_capture(bpy.context.scene, walk)
+    assert samples.frame_start == START and samples.frame_end == END
