@@ -296,6 +296,12 @@ class _current_scene:
         if self.window is not None and self.window.scene != self.scene:
             self.previous = self.window.scene
             self.window.scene = self.scene
+        # Only an active depsgraph writes the evaluated animation back to the objects that sampling reads; asking
+        # the context for the scene's depsgraph makes it the active one.
+        override = getattr(bpy.context, "temp_override", None)
+        if override is not None:
+            with override(window=self.window, scene=self.scene, view_layer=self.scene.view_layers[0]):
+                bpy.context.evaluated_depsgraph_get()
         return self
 
     def __exit__(self, *exc):
