@@ -188,7 +188,7 @@ def test_cli_hands_off_into_a_next_action(walk_into_run, addon, tmp_path, capsys
     _assert_cli_error(cli, capsys, base + ["--next-action", "Nope"], 2, "no such action")
     _assert_cli_error(cli, capsys, base + ["--next-frame", "3"], 2, "--next-frame needs --next-action")
     _assert_cli_error(cli, capsys, base + ["--next-action", run.animation_data.action.name, "--next-frame", "900"],
-                      1, "lies outside")
+                      2, "lies outside")  # a bad argument (issue 12), checked before anything runs
     assert walk.stunt_double.end_target == 'CAPTURE'  # nothing stored on failure
     name = walk.name
     assert cli.main(base + ["--next-action", run.animation_data.action.name, "--next-frame", "40"]) == 0
