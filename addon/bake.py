@@ -242,7 +242,10 @@ def strip_blends(frames: np.ndarray, blend_in: float, blend_out: float) -> tuple
 
 def clear(obj, notes: list | None = None) -> bool:
     """Remove the bake and, if the bake moved it, put the original action back as active."""
+    rest = tracks.recorded_rest(obj)
     removed = remove_result(obj, notes)
+    if removed:
+        tracks.put_back_rest(obj, rest)
     if tracks.entry(obj, "capture") is not None or (obj.get(tracks.RECORD) is None and obj.stunt_double.moved_action):
         removed = tracks.restore_capture(obj, notes) or removed
     return removed

@@ -143,24 +143,23 @@ def sample_capture(scene, obj) -> "CaptureSamples | None":
     ad = obj.animation_data
     if ad is not None and ad.use_tweak_mode:
         return None
-    track = bake.result_strip(obj)  # only our strip is muted: the user's strips beside it still play
+    strip = bake.result_strip(obj)
     # The frames the strip really covers, whatever the metadata claims (this runs on the UI thread).
-    start = max(key[1], int(np.floor(track.frame_start)))
-    end = max(start, min(key[2], int(np.ceil(track.frame_end))))
+    start = max(key[1], int(np.floor(strip.frame_start)))
+    end = max(start, min(key[2], int(np.ceil(strip.frame_end))))
     frames = range(start, end + 1)
     nb = len(obj.pose.bones)
     heads = np.empty((len(frames), nb, 3))
     tails = np.empty((len(frames), nb, 3))
-    muted = track.mute
     current = scene.frame_current, scene.frame_subframe
     with pending.kept(scene):  # stepping frames must not throw away un-keyed edits
-        track.mute = True
+        muted = bake.tracks.mute_own([obj])  # only what is ours: the user's strips beside it still play
         try:
             for i, f in enumerate(frames):
                 scene.frame_set(f)
                 heads[i], tails[i] = _pose_world(obj)
         finally:
-            track.mute = muted
+            bake.tracks.unmute(muted)
             scene.frame_set(current[0], subframe=current[1])
     samples = CaptureSamples(key, start, [pb.name for pb in obj.pose.bones], heads, tails)
     _cache[obj.name] = samples

@@ -355,19 +355,15 @@ def _by_bone(glitches, names) -> dict:
 def _sample_without_previous_bake(scene, obj, frame_start: int, frame_end: int) -> rig.RigSamples:
     """Sample the capture as the animator sees it, minus our own earlier result (and its next motion).
 
-    Only our own strips are muted: whatever the user put on the same track still plays."""
-    tracks = bake.tracks.own_strips(obj)
-    muted = [t.mute for t in tracks]
-    for t in tracks:
-        t.mute = True
+    Only what is ours is muted: whatever the user put on the same track still plays."""
+    muted = bake.tracks.mute_own([obj])
     samples = None
     try:
         samples = rig.sample_rig(scene, obj, frame_start, frame_end)
         return samples
     finally:
-        for t, m in zip(tracks, muted):
-            t.mute = m
-        if tracks and (samples is None or samples.sampler == "frame_set"):  # evaluated with them muted
+        bake.tracks.unmute(muted)
+        if muted and (samples is None or samples.sampler == "frame_set"):  # evaluated with them muted
             scene.frame_set(scene.frame_current, subframe=scene.frame_subframe)
 
 

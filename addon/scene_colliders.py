@@ -189,12 +189,11 @@ def scene_fits(scene, frame_start: int, frame_end: int) -> list[Fit]:
     objects = collider_objects(scene)
     if not objects:
         return []
-    muted = []
+    muted = bake.tracks.mute_own(objects)  # only what is ours: the user's strips beside it still play
     for obj in objects:
-        strip = bake.result_strip(obj)  # only our own strip: the user's strips beside it still play
-        if strip is not None and not strip.mute:
-            strip.mute = True
-            muted.append(strip)
+        # Un-keyed channels start where the prop stood before its first bake, not where it came to rest
+        # (the caller's pending.kept puts the current values back afterwards).
+        bake.tracks.put_back_rest(obj, bake.tracks.recorded_rest(obj))
     current = scene.frame_current, scene.frame_subframe
     try:
         frames = np.arange(int(frame_start), int(frame_end) + 1)
@@ -224,6 +223,5 @@ def scene_fits(scene, frame_start: int, frame_end: int) -> list[Fit]:
                 raise
         return fits
     finally:
-        for track in muted:
-            track.mute = False
+        bake.tracks.unmute(muted)
         scene.frame_set(current[0], subframe=current[1])

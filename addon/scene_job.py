@@ -382,6 +382,8 @@ def _object_channels(obj, world: np.ndarray) -> list[action_io.Channel]:
 
 def write_prop_bake(obj, p: PropBake, metadata: dict, notes: list | None = None):
     """A Dynamic collider's motion as a new action on its own "Stunt Double" track (held after the range)."""
+    # Where the prop stood before its first bake: Clear puts its un-keyed channels back there.
+    rest = tracks.recorded_rest(obj) or tracks.object_rest(obj)
     bake.remove_result(obj, notes)
     action = action_io.new_baked_action(obj, f"{obj.name}_StuntDouble", p.frames, p.channels)
     action["stunt_double"] = metadata
@@ -389,7 +391,7 @@ def write_prop_bake(obj, p: PropBake, metadata: dict, notes: list | None = None)
     strip.blend_type = "REPLACE"
     strip.use_auto_blend = False
     strip.extrapolation = "HOLD"  # before: the start pose; after: where it came to rest
-    tracks.claim(obj, "result", action, strip)
+    tracks.claim(obj, "result", action, strip, rest=rest)
     obj.stunt_double.has_result = True
     return action
 

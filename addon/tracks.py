@@ -18,6 +18,8 @@ has no record at all).
 """
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 import bpy
 
 from . import action_io
@@ -222,3 +224,65 @@ def keyed_paths(obj) -> set:
         for fc in action_io.iter_fcurves(a):
             paths.add(fc.data_path)
     return paths
+
+
+TRANSFORMS = ("location", "rotation_euler", "rotation_quaternion", "rotation_axis_angle", "scale")
+
+
+def object_rest(obj) -> dict:
+    """The object's own transform channels now (recorded before its first bake)."""
+    return {c: [float(v) for v in getattr(obj, c)] for c in TRANSFORMS}
+
+
+def recorded_rest(obj):
+    e = entry(obj, "result")
+    rest = e.get("rest") if e is not None else None
+    return {c: list(rest[c]) for c in rest.keys()} if rest is not None else None
+
+
+def put_back_rest(obj, rest) -> None:
+    """Object channels the user's animation does not key go back to where they were before the first bake
+    (a dynamic prop the bake keyed stays toppled otherwise, and the next run would start from there)."""
+    if not rest:
+        return
+    keyed = keyed_paths(obj)
+    for c, value in rest.items():
+        if c not in keyed:
+            setattr(obj, c, value)
+
+
+def _mute_targets(obj) -> list:
+    """What to mute to silence our strips: the whole track where only ours are on it (a muted strip still
+    makes Blender's NLA reset the channels it keys to their defaults), else just our strips."""
+    out = []
+    for strip in own_strips(obj):
+        track = next((t for t in obj.animation_data.nla_tracks if any(s == strip for s in t.strips)), None)
+        if track is not None and all(s in own_strips(obj) for s in track.strips):
+            if all(t is not track for t in out):
+                out.append(track)
+        else:
+            out.append(strip)
+    return out
+
+
+def mute_own(objects) -> list:
+    """Silence our result and next-motion strips; returns what to hand to ``unmute``."""
+    done = [(t, t.mute) for obj in objects for t in _mute_targets(obj)]
+    for t, _ in done:
+        t.mute = True
+    return done
+
+
+def unmute(done: list) -> None:
+    for t, was in done:
+        t.mute = was
+
+
+@contextmanager
+def muted_own(objects):
+    """Our strips silenced while the block samples what the user's animation plays."""
+    done = mute_own(objects)
+    try:
+        yield done
+    finally:
+        unmute(done)

@@ -570,3 +570,19 @@ def test_capture_ghost_samples_only_the_frames_the_strip_covers(walk, addon, mod
     meta["frame_start"], meta["frame_end"] = -15000, 15000  # whatever the metadata claims
     samples = mod("overlay").ensure_capture(bpy.context.scene, walk)
     assert samples.frame_start == START and samples.frame_end == END
+
+
+def test_clear_puts_an_unkeyed_dynamic_prop_back(walk, mod):
+    box = _box("Crate", (4.0, 4.0, 1.0), 'DYNAMIC')
+    simulate()
+    bpy.context.scene.frame_set(35)
+    assert box.matrix_world.translation.z < 0.5  # it fell
+    first = [k.co.y for fc in mod("action_io").iter_fcurves(mod("bake").result_strip(box).action)
+             for k in fc.keyframe_points]
+    simulate()  # from where it stood, not from where it fell
+    second = [k.co.y for fc in mod("action_io").iter_fcurves(mod("bake").result_strip(box).action)
+              for k in fc.keyframe_points]
+    assert np.allclose(first, second, atol=1e-5)
+    bpy.context.scene.frame_set(35)
+    assert clear() == {"FINISHED"}
+    assert tuple(box.location) == pytest.approx((4.0, 4.0, 1.0))
