@@ -303,7 +303,7 @@ def add_strip(
 EXTEND_MARGIN = 10000  # frames a strip reaches past its keys when its F-curves extrapolate (whole frames)
 
 
-def _keyed_range(action: bpy.types.Action, slot) -> Tuple[float, float]:
+def keyed_range(action: bpy.types.Action, slot) -> Tuple[float, float]:
     """First and last key of the F-curves ``slot`` plays (all of them on legacy Blender), exactly."""
     fcurves = evaluated_fcurves(action, slot) if _is_slotted(action) else list(action.fcurves)
     if fcurves is None:
@@ -371,7 +371,7 @@ def push_active_action_down(
     action = ad.action
     had_tracks = len(ad.nla_tracks) > 0
     slot = action_slot_for(action, obj)  # prefers ad.action_slot, so read it before clearing
-    lo, hi = _keyed_range(action, slot)
+    lo, hi = keyed_range(action, slot)
     if _extrapolates(action, slot):
         lo, hi = float(np.floor(lo)) - EXTEND_MARGIN, float(np.ceil(hi)) + EXTEND_MARGIN
     track = ad.nla_tracks.new()

@@ -192,20 +192,11 @@ def remove_result(obj, notes: list | None = None) -> bool:
 
 
 def keyed_only(obj, channels: list[action_io.Channel]) -> list[action_io.Channel]:
-    """The channels of bones whose transform the user's animation keys: a bone the capture leaves alone is
-    never keyed by the bake, so after Clear it is where it was (and the next run reads the same capture)."""
+    """The channels whose data path the user's animation keys: a bone (or a rotation mode) the capture leaves
+    alone is never keyed by the bake, so after Clear it is where it was (and the next run reads the same
+    capture)."""
     paths = tracks.keyed_paths(obj)
-    keyed = set()
-    for p in paths:
-        if p.startswith('pose.bones["'):
-            bone, _, prop = p.rpartition("].")
-            keyed.add((bone, "rotation" if prop.startswith("rotation_") else prop))
-    out = []
-    for ch in channels:
-        bone, _, prop = ch.data_path.rpartition("].")
-        if (bone, "rotation" if prop.startswith("rotation_") else prop) in keyed:
-            out.append(ch)
-    return out
+    return [ch for ch in channels if ch.data_path in paths]
 
 
 def install_result(obj, action, start: float, notes: list | None = None):

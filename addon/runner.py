@@ -9,7 +9,7 @@ import numpy as np
 from ..sim import SimSettings, pipeline
 from ..sim.errors import InvalidSetting, StuntDoubleError
 from ..sim.schedule import Impulse, StrengthSchedule, control_frames
-from . import animated, bake, controller_layers, next_motion, pending, rig
+from . import action_io, animated, bake, controller_layers, next_motion, pending, rig
 
 VERSION = "0.1.0"
 
@@ -98,11 +98,27 @@ def resolve_range(scene, props) -> tuple[int, int]:
         start, end = int(scene.frame_start), int(scene.frame_end)
     obj = props.id_data
     try:
-        lo, hi = rig.animation_range(obj)
+        lo, hi = _keyed_animation_range(obj)
     except (StuntDoubleError, AttributeError):
         return start, end
     clipped = max(start, int(np.ceil(lo))), min(end, int(np.floor(hi)))
     return clipped if clipped[0] < clipped[1] else (start, end)
+
+
+def _keyed_animation_range(obj) -> tuple[float, float]:
+    """``rig.animation_range``, but a capture the bake pushed down counts by its keys, not by its strip, which
+    reaches far past them when the capture extrapolates: the default range is the same before and after."""
+    lo, hi = rig.animation_range(obj)
+    strip = bake.tracks.find_strip(obj, "capture")
+    if strip is None or strip.action is None or strip.frame_end - strip.frame_start < 2 * action_io.EXTEND_MARGIN:
+        return lo, hi
+    ad = obj.animation_data
+    spans = [action_io.keyed_range(strip.action, getattr(strip, "action_slot", None))]
+    if ad.action is not None and rig._has_keys(ad.action):
+        spans.append(tuple(ad.action.frame_range))
+    spans += [(s.frame_start, s.frame_end) for t in ad.nla_tracks if not t.mute for s in t.strips
+              if s.action is not None and not s.mute and s != strip]
+    return min(a for a, _ in spans), max(b for _, b in spans)
 
 
 class SimulationJob:

@@ -3,7 +3,7 @@
 - Refusals: a random mix of valid settings plus one bad input (NaN in a setting, a layer or an impulse, a NaN
   collider, Rest Position, NLA off, an empty or outside range) is refused with one message naming the object,
   and the census and every action's fingerprint are unchanged.
-- Workflows: random sequences of Simulate, Clear and the user's own work around them (keying, assigning an
+- Workflows: on generated rigs (motion, bone naming, Euler order, frame rate), random sequences of Simulate, Clear and the user's own work around them (keying, assigning an
   action, strips on the result track, tracks with our names, renaming our track, editing the result) never lose
   an action, strip or track the user made, also after save and reload, and the capture plays the same outside
   the simulated range (1e-6) before, during and after.
@@ -231,8 +231,13 @@ def _op(w: World, r: random.Random) -> str:
 
 
 @pytest.mark.parametrize("case", range(WORKFLOW_CASES))
-def test_workflow_loses_nothing(clip, addon, tmp_path, case):
+def test_workflow_loses_nothing(addon, tmp_path, case):
     r = random.Random(5200 + case)
+    # A rig of its own: motion, naming convention, Euler order and frame rate vary.
+    clip = tmp_path / "clip.bvh"
+    synth_bvh.write_bvh(synth_bvh.generate(motion=r.choice(["walk", "run", "idle"]), duration=2.0,
+                                           fps=r.choice([24, 30, 60]), naming=r.choice(synth_bvh.NAMINGS),
+                                           order=r.choice(synth_bvh.ORDERS), seed=case), clip)
     obj = fresh(clip)
     if r.random() < 0.3:
         action = obj.animation_data.action

@@ -586,3 +586,14 @@ def test_clear_puts_an_unkeyed_dynamic_prop_back(walk, mod):
     bpy.context.scene.frame_set(35)
     assert clear() == {"FINISHED"}
     assert tuple(box.location) == pytest.approx((4.0, 4.0, 1.0))
+
+
+def test_default_range_is_the_same_after_an_extrapolating_capture_moved(walk, mod):
+    for fc in mod("action_io").iter_fcurves(walk.animation_data.action):
+        fc.extrapolation = 'LINEAR'
+    bpy.context.scene.frame_end = 250  # the importer's default scene, longer than the clip
+    assert bpy.ops.stunt_double.simulate_range() == {"FINISHED"}
+    first = tuple(walk.stunt_double.last_range)
+    assert first == (1, 60)
+    assert bpy.ops.stunt_double.simulate_range() == {"FINISHED"}
+    assert tuple(walk.stunt_double.last_range) == first
