@@ -173,6 +173,23 @@ def _find_armature(name: str | None):
     return obj
 
 
+def _writable_file(option: str, given: str) -> str:
+    """The absolute path of an output file whose folder exists and is writable (else exit 2)."""
+    if given.startswith("//"):
+        if not bpy.data.filepath:
+            raise _Exit(2, f"{option} {given}: a // path is relative to the .blend file, which has never been saved")
+        given = bpy.path.abspath(given)
+    path = os.path.abspath(os.path.expanduser(given))
+    folder = os.path.dirname(path)
+    if os.path.isdir(path) or given.endswith(("/", os.sep)):
+        raise _Exit(2, f"{option} {given}: that is a folder; give a file name")
+    if not os.path.isdir(folder):
+        raise _Exit(2, f"{option} {given}: the folder {folder} does not exist")
+    if not os.access(folder, os.W_OK):
+        raise _Exit(2, f"{option} {given}: the folder {folder} is not writable")
+    return path
+
+
 def _scene_for(obj):
     scene = bpy.context.scene
     if scene is not None and obj.name in scene.objects:
@@ -201,6 +218,9 @@ def _handoff_props(args, props) -> dict:
         names = ", ".join(repr(a.name) for a in bpy.data.actions if not a.get("stunt_double")) or "none"
         raise _Exit(2, f"--next-action {args.next_action!r}: there is no such action (actions: {names})")
     frame = float(action.frame_range[0]) if args.next_frame is None else args.next_frame
+    lo, hi = (float(v) for v in action.frame_range)
+    if not lo <= frame <= hi:  # also NaN
+        raise _Exit(2, f"--next-frame {frame:g} lies outside {args.next_action!r}, which covers frames {lo:g}-{hi:g}")
     return {"end_target": 'NEXT_MOTION', "next_action": action, "next_frame": frame}
 
 
@@ -214,21 +234,20 @@ def _run(args) -> int:
     scene = _scene_for(obj)
     props = obj.stunt_double
 
+    # Every output is checked before anything runs or is saved.
     if args.output:
-        output = os.path.abspath(os.path.expanduser(args.output))
-        folder = os.path.dirname(output)
-        if not os.path.isdir(folder):
-            raise _Exit(2, f"--output {args.output}: the folder {folder} does not exist")
+        output = _writable_file("--output", args.output)
     elif bpy.data.filepath:
         output = bpy.data.filepath
+        if not os.access(os.path.dirname(output) or ".", os.W_OK):
+            raise _Exit(2, f"the folder of {output} is not writable, so the file cannot be saved in place: "
+                           "pass --output PATH")
     else:
         raise _Exit(2, "the file has never been saved, so it cannot be saved in place: pass --output PATH")
 
     preview_path = None
     if args.preview:  # issue 6: checked before the run, rendered after the save
-        preview_path = os.path.abspath(os.path.expanduser(args.preview))
-        if not os.path.isdir(os.path.dirname(preview_path)):
-            raise _Exit(2, f"--preview {args.preview}: the folder {os.path.dirname(preview_path)} does not exist")
+        preview_path = _writable_file("--preview", args.preview)
         if args.preview_frames < 1:
             raise _Exit(2, "--preview-frames must be at least 1")
     record_path = None
@@ -252,7 +271,7 @@ def _run(args) -> int:
     for key, value in {**overrides, **handoff}.items():
         setattr(merged, key, value)
     try:
-        settings = runner.settings_from_props(merged)
+        settings = runner.settings_from_props(merged, owner=obj.name)
     except InvalidSetting as ex:
         raise _Exit(2, str(ex)) from None
 
@@ -260,7 +279,9 @@ def _run(args) -> int:
     try:
         for key, value in handoff.items():
             setattr(props, key, value)
-        summary = runner.simulate(scene, obj, start, end, settings, report=lambda m: print(m, flush=True))
+        # Frame stepping evaluates the window's scene only: the armature's scene is made current for the run.
+        with _current_scene(scene):
+            summary = runner.simulate(scene, obj, start, end, settings, report=lambda m: print(m, flush=True))
     except InvalidRange as ex:
         _restore(props, kept)
         raise _Exit(2, str(ex)) from None
@@ -284,9 +305,10 @@ def _run(args) -> int:
     if preview_path is not None:  # issue 6
         from . import preview
         try:
-            preview.render_contact_sheet(scene, obj, preview_path, frames=args.preview_frames,
-                                         resolution=tuple(args.preview_resolution),
-                                         report=lambda m: print(m, flush=True))
+            with _current_scene(scene):
+                preview.render_contact_sheet(scene, obj, preview_path, frames=args.preview_frames,
+                                             resolution=tuple(args.preview_resolution),
+                                             report=lambda m: print(m, flush=True))
         except (StuntDoubleError, OSError, RuntimeError) as ex:
             raise _Exit(1, f"rendering the preview {preview_path} failed: {str(ex).strip()}") from None
     if record_path is not None:  # issue 14
@@ -330,6 +352,32 @@ def _write_record(path: str, obj, summary, output: str, preview_path: str | None
             json.dump(record, fh, indent=1, sort_keys=True, default=_plain)
     except OSError as ex:
         raise _Exit(1, f"writing the record {path} failed: {ex}") from None
+
+
+class _current_scene:
+    """Make ``scene`` the window's scene for a while (frame_set only evaluates the active one)."""
+
+    def __init__(self, scene) -> None:
+        self.scene = scene
+        self.window = bpy.context.window or next(iter(bpy.context.window_manager.windows), None)
+        self.previous = None
+
+    def __enter__(self):
+        if self.window is not None and self.window.scene != self.scene:
+            self.previous = self.window.scene
+            self.window.scene = self.scene
+        # Only an active depsgraph writes the evaluated animation back to the objects that sampling reads; asking
+        # the context for the scene's depsgraph makes it the active one.
+        override = getattr(bpy.context, "temp_override", None)
+        if override is not None:
+            with override(window=self.window, scene=self.scene, view_layer=self.scene.view_layers[0]):
+                bpy.context.evaluated_depsgraph_get()
+        return self
+
+    def __exit__(self, *exc):
+        if self.previous is not None:
+            self.window.scene = self.previous
+        return False
 
 
 def main(argv: list[str]) -> int:

@@ -9,7 +9,7 @@ import numpy as np
 from ..sim import SimSettings, pipeline
 from ..sim.errors import InvalidSetting, StuntDoubleError
 from ..sim.schedule import Impulse, StrengthSchedule, control_frames
-from . import action_io, animated, bake, controller_layers, next_motion, rig
+from . import action_io, animated, bake, controller_layers, next_motion, pending, rig
 
 VERSION = "0.1.0"
 
@@ -31,8 +31,31 @@ class RunSummary:
                 f"{self.report}")
 
 
-def settings_from_props(props) -> SimSettings:
-    """The object's Stunt Double properties as validated simulation settings."""
+def settings_from_props(props, owner: str | None = None) -> SimSettings:
+    """The object's Stunt Double properties as validated simulation settings.
+
+    A bad value is refused naming the object and the setting as the sidebar shows it."""
+    try:
+        return _settings(props)
+    except InvalidSetting as ex:
+        owner = owner or getattr(getattr(props, "id_data", None), "name", None)
+        raise InvalidSetting(_in_user_terms(str(ex), owner)) from None
+
+
+def _in_user_terms(message: str, owner: str | None) -> str:
+    import re
+    try:
+        from .properties import StuntDoubleSettings
+        rna = StuntDoubleSettings.bl_rna.properties
+    except (ImportError, AttributeError):
+        rna = {}
+    match = re.match(r"(\w+)=", message)
+    if match and match.group(1) in rna:
+        message = f"{rna[match.group(1)].name} ({match.group(1)}){message[len(match.group(1)):]}"
+    return f"'{owner}': {message}" if owner else message
+
+
+def _settings(props) -> SimSettings:
     return SimSettings(
         body_mass=props.body_mass, joint_stiffness=props.joint_stiffness, joint_damping=props.joint_damping,
         root_stiffness=props.root_stiffness, root_damping=props.root_damping,
@@ -77,11 +100,27 @@ def resolve_range(scene, props) -> tuple[int, int]:
         start, end = int(scene.frame_start), int(scene.frame_end)
     obj = props.id_data
     try:
-        lo, hi = rig.animation_range(obj)
+        lo, hi = _keyed_animation_range(obj)
     except (StuntDoubleError, AttributeError):
         return start, end
     clipped = max(start, int(np.ceil(lo))), min(end, int(np.floor(hi)))
     return clipped if clipped[0] < clipped[1] else (start, end)
+
+
+def _keyed_animation_range(obj) -> tuple[float, float]:
+    """``rig.animation_range``, but a capture the bake pushed down counts by its keys, not by its strip, which
+    reaches far past them when the capture extrapolates: the default range is the same before and after."""
+    lo, hi = rig.animation_range(obj)
+    strip = bake.tracks.find_strip(obj, "capture")
+    if strip is None or strip.action is None or strip.frame_end - strip.frame_start < 2 * action_io.EXTEND_MARGIN:
+        return lo, hi
+    ad = obj.animation_data
+    spans = [action_io.keyed_range(strip.action, getattr(strip, "action_slot", None))]
+    if ad.action is not None and rig._has_keys(ad.action):
+        spans.append(tuple(ad.action.frame_range))
+    spans += [(s.frame_start, s.frame_end) for t in ad.nla_tracks if not t.mute for s in t.strips
+              if s.action is not None and not s.mute and s != strip]
+    return min(a for a, _ in spans), max(b for _, b in spans)
 
 
 class SimulationJob:
@@ -99,6 +138,14 @@ class SimulationJob:
         self.settings = settings
         self.timings: dict[str, float] = {}
         self.scene_job = None
+        self.warnings: list[str] = []
+        self.edits: list = []
+        check_can_play(obj)
+        # Sampling may step frames: un-keyed edits are put back, whether the run goes on or is refused here.
+        with pending.kept(scene, self.edits), mujoco_warnings(self.warnings):
+            self._build(scene, obj, frame_start, frame_end, settings, impulses, scene_mode)
+
+    def _build(self, scene, obj, frame_start, frame_end, settings, impulses, scene_mode) -> None:
         # Other enabled armatures or collider objects: the whole stunt scene simulates together.
         if scene_mode is None:
             from . import scene_job
@@ -126,12 +173,24 @@ class SimulationJob:
 
     def step(self, control_steps: int = 25) -> bool:
         """Advance; True while there is more to simulate."""
-        if self.scene_job is not None:
-            return self.scene_job.step(control_steps)
-        return self.sim.advance(control_steps)
+        with mujoco_warnings(self.warnings):
+            if self.scene_job is not None:
+                return self.scene_job.step(control_steps)
+            return self.sim.advance(control_steps)
 
     def finish(self, obj) -> RunSummary:
+        summary = self._finish(obj)
+        pending.settled(self.scene, self.edits)  # the new NLA re-evaluates: un-keyed edits go back on top
+        if self.warnings:
+            import dataclasses
+            text = "; ".join(dict.fromkeys(self.warnings))
+            summary = dataclasses.replace(summary, report=f"{summary.report}. MuJoCo warned: {text}")
+        return summary
+
+    def _finish(self, obj) -> RunSummary:
         if self.scene_job is not None:
+            while self.step(1000):
+                pass
             return self.scene_job.finish(obj)
         while self.step(1000):
             pass
@@ -151,6 +210,35 @@ def bake_frames(samples: rig.RigSamples, result) -> np.ndarray:
     """The range's frames, plus whole frames of any settling the physics did past its end."""
     extra = int(np.floor(result.settled_steps * result.dt * result.fps + 1e-9))
     return np.arange(samples.frame_start, samples.frame_end + 1 + extra).astype(float)
+
+
+def check_can_play(obj) -> None:
+    """Refuse, before anything is sampled, what would bake a wrong or invisible result."""
+    if getattr(obj, "type", None) == 'ARMATURE' and obj.data.pose_position == 'REST':
+        raise InvalidSetting(f"'{obj.name}' shows its Rest Position, so its capture cannot be read: set the "
+                             "armature to Pose Position (Object Data properties > Pose Position)")
+    ad = getattr(obj, "animation_data", None)
+    if ad is not None and not ad.use_nla:
+        raise InvalidSetting(f"the NLA of '{obj.name}' is switched off, so a baked track could not play: turn it "
+                             "on (the checkbox beside the object in the NLA editor)")
+
+
+class mujoco_warnings:
+    """MuJoCo's warnings go into ``sink`` (the run's report) instead of MUJOCO_LOG.TXT in the working folder."""
+
+    def __init__(self, sink: list) -> None:
+        self.sink = sink
+
+    def __enter__(self):
+        import mujoco
+        self.previous = mujoco.get_mju_user_warning()
+        mujoco.set_mju_user_warning(lambda msg: self.sink.append(str(msg).strip()))
+        return self
+
+    def __exit__(self, *exc):
+        import mujoco
+        mujoco.set_mju_user_warning(self.previous)
+        return False
 
 
 def character_channels(samples: rig.RigSamples, run) -> tuple[np.ndarray, list]:
@@ -180,7 +268,7 @@ def next_bake(scene, obj, rig_samples, run, plan, s: SimSettings):
 
 
 def bake_character(obj, rig_samples, sim, run, s: SimSettings, started: float, extra_meta: dict | None = None,
-                   channels=None, plan=None, handoff=None):
+                   channels=None, plan=None, handoff=None, notes: list | None = None):
     """Write one figure's run onto its "Stunt Double" track and its last-run fields; (action, summary)."""
     frames, channels = channels if channels is not None else character_channels(rig_samples, run)
     if plan is not None:
@@ -199,17 +287,21 @@ def bake_character(obj, rig_samples, sim, run, s: SimSettings, started: float, e
             "settings": _settings_record(s), **hand_of_god(run.result), **(extra_meta or {})}
     if bake.ROOT_FORCE_PROPERTY not in obj.keys():
         obj[bake.ROOT_FORCE_PROPERTY] = 1.0
-    action, _, _ = bake.write_bake(obj, rig_samples, frames, channels, s.blend_in, s.blend_out, meta,
+    own_notes = []
+    action, _, _ = bake.write_bake(obj, rig_samples, frames, channels, s.blend_in, s.blend_out, meta, own_notes,
                                    held=run.result.held)
     if handoff is not None:
         next_motion.write(obj, handoff, {"version": VERSION, "frame_start": rig_samples.frame_start,
-                                         "frame_end": rig_samples.frame_end})
+                                         "frame_end": rig_samples.frame_end}, own_notes)
+    if notes is not None:
+        notes.extend(own_notes)
+        own_notes = []  # the caller reports them
     summary = RunSummary(
         object_name=obj.name, frame_start=rig_samples.frame_start, frame_end=rig_samples.frame_end,
         mean_error_mm=run.report.mean_error * 1000, max_error_mm=run.report.max_error * 1000,
         foot_penetration_mm=run.report.foot_penetration * 1000,
         seconds=time.perf_counter() - started, action_name=action.name,
-        report=run.report.summary() + release_text(run.result))
+        report=run.report.summary() + release_text(run.result) + "".join(f". Note: {n}" for n in own_notes))
     props = obj.stunt_double
     props.last_mean_error = summary.mean_error_mm
     props.last_max_error = summary.max_error_mm
@@ -325,19 +417,17 @@ def _by_bone(glitches, names) -> dict:
 
 
 def _sample_without_previous_bake(scene, obj, frame_start: int, frame_end: int) -> rig.RigSamples:
-    """Sample the capture as the animator sees it, minus our own earlier result (and its next motion)."""
-    tracks = [t for t in (bake.find_track(obj), bake.find_track(obj, next_motion.TRACK_NAME)) if t is not None]
-    muted = [t.mute for t in tracks]
-    for t in tracks:
-        t.mute = True
+    """Sample the capture as the animator sees it, minus our own earlier result (and its next motion).
+
+    Only what is ours is muted: whatever the user put on the same track still plays."""
+    muted = bake.tracks.mute_own([obj])
     samples = None
     try:
         samples = rig.sample_rig(scene, obj, frame_start, frame_end)
         return samples
     finally:
-        for t, m in zip(tracks, muted):
-            t.mute = m
-        if tracks and (samples is None or samples.sampler == "frame_set"):  # evaluated with them muted
+        bake.tracks.unmute(muted)
+        if muted and (samples is None or samples.sampler == "frame_set"):  # evaluated with them muted
             scene.frame_set(scene.frame_current, subframe=scene.frame_subframe)
 
 

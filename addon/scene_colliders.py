@@ -191,12 +191,11 @@ def scene_fits(scene, frame_start: int, frame_end: int, frames_after: int = 0) -
     objects = collider_objects(scene)
     if not objects:
         return []
-    muted = []
+    muted = bake.tracks.mute_own(objects)  # only what is ours: the user's strips beside it still play
     for obj in objects:
-        track = bake.find_track(obj)
-        if track is not None and not track.mute:
-            track.mute = True
-            muted.append(track)
+        # Un-keyed channels start where the prop stood before its first bake, not where it came to rest
+        # (the caller's pending.kept puts the current values back afterwards).
+        bake.tracks.put_back_rest(obj, bake.tracks.recorded_rest(obj))
     current = scene.frame_current, scene.frame_subframe
     try:
         # Kinematic movers are sampled past the range too: they go on along their animation while the
@@ -214,8 +213,12 @@ def scene_fits(scene, frame_start: int, frame_end: int, frames_after: int = 0) -
         depsgraph = bpy.context.evaluated_depsgraph_get()
         fits = []
         for obj in objects:
+            path = paths.get(obj.name)
+            if not np.all(np.isfinite(_world_matrix(obj))) or (path is not None and not np.all(np.isfinite(path))):
+                raise InvalidSetting(f"collider '{obj.name}' has a location, rotation or scale that is not a number "
+                                     "(NaN or infinite): give it real values")
             try:
-                fit = fit_object(obj, depsgraph, frames, paths.get(obj.name), range_end=frame_end)
+                fit = fit_object(obj, depsgraph, frames, path, range_end=frame_end)
                 fits.extend(fit if isinstance(fit, list) else [fit])
             except InvalidSetting as ex:
                 if str(ex) == "mirrored":
@@ -224,6 +227,5 @@ def scene_fits(scene, frame_start: int, frame_end: int, frames_after: int = 0) -
                 raise
         return fits
     finally:
-        for track in muted:
-            track.mute = False
+        bake.tracks.unmute(muted)
         scene.frame_set(current[0], subframe=current[1])

@@ -404,6 +404,8 @@ class Simulation:
             if imp.bone not in self.h.skeleton.index:
                 raise InvalidSetting.choice("impulse bone", imp.bone, self.h.skeleton.names)
             k = int(round((imp.frame - self.ref.frame_start) / self.ref.fps / self.ref.dt))
+            if k == self.ref.steps:  # after the last control step but inside the range: that step takes it
+                k -= 1
             if not 0 <= k < self.ref.steps:
                 raise InvalidSetting(f"impulse at frame {imp.frame:g} lies outside the simulated range")
             body = int(self.h.body_ids[self.h.skeleton.index[imp.bone]])
@@ -529,6 +531,8 @@ class Simulation:
         if phase > 0.0 and self.release.released:
             # Released when the window comes (or during it): what physics made of the figure stays.
             self._recover_blocked, self._recover_from, phase = True, None, 0.0
+        if phase > 0.0 and not g.omega_all.any():
+            phase = 0.0  # no stiffness anywhere (Manual 0 Hz) leaves nothing to recover with: a ragdoll stays one
         if phase > 0.0 and self._recover_from is None:
             self._seed_model(np.ones(nj, dtype=bool), k, root=True)
             self._recover_from = (self.eps.copy(), self.deps.copy(), k)
@@ -1262,7 +1266,7 @@ class Simulation:
             self._diverged("runaway velocity")
 
     def _diverged(self, reason: str) -> None:
-        raise SimulationDiverged(float(self.ref.frame_of_step(self.k)), reason)
+        raise SimulationDiverged(float(self.ref.frame_of_step(self.k)), reason, self.settings.gain_mode)
 
     def run(self, progress: ProgressCallback | None = None, chunk: int = 50) -> SimResult:
         while self.advance(chunk):
@@ -1458,6 +1462,12 @@ class SceneSimulation:
         self.model, self.data, self.ref = first.model, first.data, first.ref
         self.k = 0
         self.wall_time = 0.0
+        # Kinematic movers go where their animation puts them (a jump is theirs to make): only the rest of the
+        # world can run away.
+        free = np.ones(self.model.nv, dtype=bool)
+        for name in movers.paths:
+            free[world.dof_adr[name]:world.dof_adr[name] + 6] = False
+        self._checked = None if free.all() else np.flatnonzero(free)
         self.movers.drive(self.data, 0)
         mujoco.mj_forward(self.model, self.data)
         self.movers.record(self.data, 0)
@@ -1484,7 +1494,7 @@ class SceneSimulation:
                 c.k = k1
             if d.time < first._expected_time(k1):
                 first._diverged("MuJoCo found non-finite state and reset it")
-            if not np.abs(qvel).max() <= MAX_SPEED:  # NaN fails the test too
+            if not np.abs(qvel if self._checked is None else qvel[self._checked]).max() <= MAX_SPEED:  # NaN too
                 first._diverged("runaway velocity")
             for c in characters:
                 c._record(k1)
