@@ -5,12 +5,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..sim.body_parts import parse_name
+from ..sim import segments
+from ..sim.anthropometry import HEAD_TOP
+from ..sim.body_parts import recognise
 from ..sim.errors import InvalidRange, InvalidReference, InvalidSkeleton
 from ..sim.skeleton import Skeleton
-from . import fast_sample
-
-STATIC_TOLERANCE = 1e-5
+from . import body_bones, control_rig, fast_sample
 
 
 @dataclass
@@ -36,6 +36,7 @@ class RigSamples:
     frame_end: int
     scale: float                       # uniform object scale
     sampler: str = "frame_set"          # how the motion was read: "fcurves" or "frame_set"
+    controls: object = None             # control_rig.ControlMap when the bake goes onto a control rig's controls
 
 
 def _matrices(collection, prop: str, count: int) -> np.ndarray:
@@ -118,7 +119,6 @@ def sample_rig(scene, obj, frame_start: int, frame_end: int, method: str = "auto
     check_range(obj, frame_start, frame_end)
     bones, parents = _order(obj.data.bones)
     names = tuple(b.name for b in bones)
-    nb = len(bones)
     rest_local = np.array([np.array(b.matrix_local) for b in bones], dtype=np.float64)  # mathutils gives float32
 
     # Only the range itself: a frame beyond it may belong to another take (CMU's T-pose frame 1).
@@ -137,19 +137,16 @@ def sample_rig(scene, obj, frame_start: int, frame_end: int, method: str = "auto
         raise InvalidReference(f"the animation of '{obj.name}' evaluates to non-finite bone matrices")
 
     scale = float(np.cbrt(abs(np.linalg.det(objm[0][:3, :3]))))
-    sim = _simulated_bones(bones, parents, pose)
-    keep = np.array(sim)
+    kept, body_parents = body_bones.choose(obj, bones, parents, pose)
+    keep = np.array(kept)
     rest_world = objm[0] @ rest_local[keep]
     world_rot, world_heads = _world_frames(objm, pose[:, keep], scale)
-    full = Skeleton(
-        names=names, parents=np.array(parents), heads=np.zeros((nb, 3)), tails=np.zeros((nb, 3)),
-        rest_rotations=np.repeat(np.eye(3)[None], nb, axis=0))
-    sub = full.subset(list(keep))
-    tails_local = np.array([[0.0, b.length, 0.0, 1.0] for b in bones])[keep]
+    sub_names = tuple(names[i] for i in kept)
+    heads = rest_world[:, :3, 3]
+    bone_tails = np.einsum("nij,nj->ni", rest_world, np.array([[0.0, bones[i].length, 0.0, 1.0] for i in kept]))[:, :3]
     skeleton = Skeleton(
-        names=sub.names, parents=sub.parents,
-        heads=rest_world[:, :3, 3],
-        tails=np.einsum("nij,nj->ni", rest_world, tails_local)[:, :3],
+        names=sub_names, parents=np.array(body_parents, dtype=int), heads=heads,
+        tails=_segment_ends(sub_names, np.array(body_parents, dtype=int), heads, bone_tails, world_heads),
         rest_rotations=rest_world[:, :3, :3] / scale,
     )
     return RigSamples(
@@ -159,7 +156,7 @@ def sample_rig(scene, obj, frame_start: int, frame_end: int, method: str = "auto
         pose_euler=track.pose_euler, pose_quat=track.pose_quat,
         sim_bones=keep, skeleton=skeleton, world_rot=world_rot,
         world_heads=world_heads, frame_start=int(frame_start), frame_end=int(frame_end), scale=scale,
-        sampler=sampler,
+        sampler=sampler, controls=control_rig.find(obj, sub_names),
     )
 
 
@@ -199,35 +196,9 @@ def _sample_by_frame_set(scene, obj, names: tuple[str, ...], frames: np.ndarray)
     return fast_sample.PoseTrack(object_matrices=objm, pose_matrices=pose, pose_euler=eul, pose_quat=qua)
 
 
-def _simulated_bones(bones, parents: list[int], pose: np.ndarray) -> list[int]:
-    """Deform bones under the figure's root, skipping static container roots (a BVH ``joint_Root``)."""
-    deform = [i for i, b in enumerate(bones) if b.use_deform]
-    if not deform:
-        raise InvalidSkeleton("the armature has no deform bones; tick Deform on the bones of the body")
-    dset = set(deform)
-
-    def deform_parent(i: int) -> int:
-        p = parents[i]
-        while p >= 0 and p not in dset:
-            p = parents[p]
-        return p
-    dparent = {i: deform_parent(i) for i in deform}
-    children = {i: [c for c in deform if dparent[c] == i] for i in deform}
-
-    def size(i: int) -> int:
-        return 1 + sum(size(c) for c in children[i])
-    roots = [i for i in deform if dparent[i] < 0]
-    root = max(roots, key=size)
-    while len(children[root]) == 1 and parse_name(bones[root].name)[0] != "pelvis":
-        static = np.ptp(pose[:, root, :3, :], axis=0).max() < STATIC_TOLERANCE
-        named_root = parse_name(bones[children[root][0]].name)[0] == "pelvis"
-        if not (static or named_root):
-            break
-        root = children[root][0]
-    keep = []
-    stack = [root]
-    while stack:
-        i = stack.pop()
-        keep.append(i)
-        stack.extend(children[i])
-    return sorted(keep)
+def _segment_ends(names: tuple[str, ...], parents: np.ndarray, heads: np.ndarray, bone_tails: np.ndarray,
+                  world_heads: np.ndarray) -> np.ndarray:
+    """Segment ends from the joints (``sim.segments``), whatever tails the importer gave the bones."""
+    parts = recognise(names, parents, world_heads[0])
+    height = float(np.max(np.ptp(world_heads, axis=1))) + HEAD_TOP  # as humanoid.figure_height
+    return segments.segment_ends(heads, parents, bone_tails, parts, height)

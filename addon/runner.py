@@ -9,7 +9,7 @@ import numpy as np
 from ..sim import SimSettings, pipeline
 from ..sim.errors import InvalidSetting, StuntDoubleError
 from ..sim.schedule import Impulse, StrengthSchedule, control_frames
-from . import animated, bake, controller_layers, next_motion, rig
+from . import animated, bake, control_rig, controller_layers, next_motion, rig
 
 VERSION = "0.1.0"
 
@@ -149,6 +149,10 @@ def character_channels(samples: rig.RigSamples, run) -> tuple[np.ndarray, list]:
     """(frames, F-curve channels) of a simulated run, for ``bake_character``."""
     frames = np.arange(samples.frame_start, samples.frame_end + 1).astype(float)
     heads, rots = run.result.sample(frames)
+    if samples.controls is not None:  # a control rig: keyed on its controls (Rigify's FK and torso)
+        import bpy
+        obj = bpy.data.objects[samples.object_name]
+        return frames, control_rig.channels(bpy.context.scene, obj, samples, samples.controls, frames, heads, rots)
     rot, root_loc = bake.simulated_basis(samples, frames, heads, rots)
     return frames, bake.channels_for(samples, frames, rot, root_loc)
 
@@ -180,7 +184,13 @@ def bake_character(obj, rig_samples, sim, run, s: SimSettings, started: float, e
             "root_bone": rig_samples.skeleton.names[0], "floor_height": float(sim.h.floor_height),
             "root_height_start": run.report.root_height_start, "root_height_end": run.report.root_height_end,
             "settings": _settings_record(s), **(extra_meta or {})}
-    action, _, _ = bake.write_bake(obj, rig_samples, frames, channels, s.blend_in, s.blend_out, meta)
+    action, _, strip = bake.write_bake(obj, rig_samples, frames, channels, s.blend_in, s.blend_out, meta)
+    try:
+        import bpy
+        control_rig.check_playback(bpy.context.scene, obj, rig_samples, run, frames, strip.blend_in, strip.blend_out)
+    except StuntDoubleError:
+        bake.clear(obj)
+        raise
     if handoff is not None:
         next_motion.write(obj, handoff, {"version": VERSION, "frame_start": rig_samples.frame_start,
                                          "frame_end": rig_samples.frame_end})

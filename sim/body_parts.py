@@ -104,6 +104,19 @@ def parse_name(name: str) -> tuple[str | None, str, int | None]:
     return segment, side, number
 
 
+def name_segment(name: str) -> str | None:
+    """The segment a bone's name alone gives (Rigify's numbered spine included), or None."""
+    return _rigify_spine(name, parse_name(name))
+
+
+def _rigify_spine(name: str, parsed: tuple[str | None, str, int | None]) -> str | None:
+    """Rigify numbers its whole spine: spine(.000)=pelvis ... .004/.005 neck, .006 head."""
+    if parsed[0] == "spine" and name.lower().startswith("def-spine"):
+        k = parsed[2] or 0
+        return "pelvis" if k == 0 else "spine" if k <= 2 else "chest" if k == 3 else "neck" if k <= 5 else "head"
+    return parsed[0]
+
+
 def recognise(names: tuple[str, ...], parents: np.ndarray, heads: np.ndarray) -> list[BonePart]:
     """Segment and side for every bone: names first, topology for the rest.
 
@@ -115,11 +128,8 @@ def recognise(names: tuple[str, ...], parents: np.ndarray, heads: np.ndarray) ->
     segments: list[str | None] = [p[0] for p in parsed]
     sides = [p[1] for p in parsed]
 
-    # Rigify numbers its whole spine: spine(.000)=pelvis ... .004/.005 neck, .006 head.
     for i, nm in enumerate(names):
-        if segments[i] == "spine" and nm.lower().startswith("def-spine"):
-            k = parsed[i][2] or 0
-            segments[i] = "pelvis" if k == 0 else "spine" if k <= 2 else "chest" if k == 3 else "neck" if k <= 5 else "head"
+        segments[i] = _rigify_spine(nm, parsed[i])
     segments[0] = segments[0] if segments[0] == "pelvis" else "pelvis"
 
     children = [[c for c in range(n) if parents[c] == i] for i in range(n)]

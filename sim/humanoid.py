@@ -384,10 +384,12 @@ def _bone_geoms(i: int, skel: Skeleton, parts: list[BonePart], scale: float, wor
     seg = part.segment
 
     if skel.parents[i] < 0:
-        sockets = [c for c in children if parts[c].segment in ("thigh", "pelvis") and parts[c].side]
+        # A sided pelvis bone is a hip socket only if a leg hangs from it (CMU LHipJoint), not a leaf
+        # helper (Rigify's DEF-pelvis.L).
+        sockets = [c for c in children if parts[c].side and (parts[c].segment == "thigh" or (
+            parts[c].segment == "pelvis" and skel.children(c)))]
         shapes = []
         if len(sockets) >= 2:
-            pts = [_local(skel, c, skel.tails[c]) if parts[c].segment == "pelvis" else None for c in sockets]
             pts = [_local(skel, i, skel.tails[c]) if parts[c].segment == "pelvis" else _local(skel, i, skel.heads[c])
                    for c in sockets]
             left = [p for p, c in zip(pts, sockets) if parts[c].side == "L"]

@@ -39,16 +39,20 @@ def test_non_uniform_scale(empty_file, clip_path):
     refuse("non-uniform", frame_start=2, frame_end=40)
 
 
-def test_zero_length_bone(empty_file, clip_path):
+def test_zero_length_leaf_bone_gets_a_body(empty_file, clip_path, addon):
+    """A leaf's size comes from anthropometry, not its tail (issue 11): a 0.3 mm bone no longer stops the run."""
     obj = import_bvh(clip_path(), 1.0)
     bpy.ops.object.mode_set(mode="EDIT")
     eb = obj.data.edit_bones
     bone = eb.new("TinyTwist")
     bone.head = (0.0, 0.0, 1.0)
-    bone.tail = (0.0, 0.0, 1.0003)  # 0.3 mm: Blender keeps it, physics cannot use it
+    bone.tail = (0.0, 0.0, 1.0003)  # 0.3 mm: Blender keeps it
     bone.parent = eb["mixamorig:Spine"]
     bpy.ops.object.mode_set(mode="OBJECT")
-    refuse("TinyTwist", frame_start=2, frame_end=40)
+    samples = addon.addon.rig.sample_rig(bpy.context.scene, obj, 2, 40)
+    length = samples.skeleton.lengths[samples.skeleton.index["TinyTwist"]]
+    assert 0.02 < length < 0.1
+    assert bpy.ops.stunt_double.simulate_range(frame_start=2, frame_end=40) == {"FINISHED"}
 
 
 def test_diverging_simulation(empty_file, clip_path):

@@ -197,13 +197,14 @@ def scene_boxes(data: Path, count: int = 20, mass: float = 3.0, gap: float = 0.0
     return Built("boxes", w, 2, 120, props=props)
 
 
-def scene_tunnel(data: Path, magnitude: float = 100.0, gap: float = 0.12, frame: float = 30.0,
+def scene_tunnel(data: Path, magnitude: float = 100.0, gap: float = 0.07, frame: float = 30.0,
                  thickness: float = 0.2) -> Built:
     """The walker's right hand is hit outwards with ``magnitude`` N*s at frame 30, straight at a static
     wall panel beside it (20 cm thick, like a wall; a 4 cm panel is tunnelled, see the README).
 
-    The panel's face is ``gap`` beyond the wrist at the hit's frame (the hand's own geometry fills most
-    of that), 0.4 m along the walk and 0.4 m tall around the hand, so the swing before does not reach it.
+    The panel's face is ``gap`` beyond the wrist at the hit's frame (the hand hangs on from the forearm, so
+    only its radius fills part of that), 0.4 m along the walk and 0.4 m tall around the hand, so the swing
+    before does not reach it.
     """
     import numpy as np
     bpy = _bpy()
