@@ -419,6 +419,12 @@ class StuntDoubleSettings(bpy.types.PropertyGroup):
         description="First and last frame of the last run",
         size=2, default=(0, 0), options=_RESULT,
     )
+    last_notes: StringProperty(
+        name="Notes",
+        description="What looked wrong with the rig or the scene in the last run (units, up axis, frame rate, "
+                    "range), one note per line",
+        default="", options=_RESULT,
+    )
     moved_action: BoolProperty(
         name="Moved Action",
         description="The bake moved the original active action onto an NLA strip; Clear puts it back",

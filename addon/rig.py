@@ -10,7 +10,7 @@ from ..sim.anthropometry import HEAD_TOP
 from ..sim.body_parts import recognise
 from ..sim.errors import InvalidRange, InvalidReference, InvalidSkeleton
 from ..sim.skeleton import Skeleton
-from . import body_bones, control_rig, fast_sample
+from . import body_bones, control_rig, fast_sample, import_checks
 
 
 @dataclass
@@ -37,6 +37,7 @@ class RigSamples:
     scale: float                       # uniform object scale
     sampler: str = "frame_set"          # how the motion was read: "fcurves" or "frame_set"
     controls: object = None             # control_rig.ControlMap when the bake goes onto a control rig's controls
+    notes: tuple = ()                   # importer pitfalls noticed (import_checks), for the run summary
 
 
 def _matrices(collection, prop: str, count: int) -> np.ndarray:
@@ -149,7 +150,7 @@ def sample_rig(scene, obj, frame_start: int, frame_end: int, method: str = "auto
         tails=_segment_ends(sub_names, np.array(body_parents, dtype=int), heads, bone_tails, world_heads),
         rest_rotations=rest_world[:, :3, :3] / scale,
     )
-    return RigSamples(
+    samples = RigSamples(
         object_name=obj.name, bone_names=names, bone_parents=np.array(parents), rest_local=rest_local,
         rotation_modes=tuple(obj.pose.bones[n].rotation_mode for n in names), frames=frames.astype(float),
         fps=scene.render.fps / scene.render.fps_base, object_matrices=objm, pose_matrices=pose,
@@ -158,6 +159,8 @@ def sample_rig(scene, obj, frame_start: int, frame_end: int, method: str = "auto
         world_heads=world_heads, frame_start=int(frame_start), frame_end=int(frame_end), scale=scale,
         sampler=sampler, controls=control_rig.find(obj, sub_names),
     )
+    samples.notes = import_checks.notes(scene, obj, samples)
+    return samples
 
 
 def _world_frames(objm: np.ndarray, pose: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray]:

@@ -25,10 +25,11 @@ class RunSummary:
     seconds: float
     action_name: str
     report: str = ""
+    notes: tuple = ()   # importer pitfalls noticed on the rig (addon/import_checks.py)
 
     def text(self) -> str:
         return (f"Simulated '{self.object_name}' frames {self.frame_start}-{self.frame_end} in {self.seconds:.2f} s: "
-                f"{self.report}")
+                f"{self.report}" + "".join(f". Note: {n}" for n in self.notes))
 
 
 def settings_from_props(props) -> SimSettings:
@@ -183,7 +184,7 @@ def bake_character(obj, rig_samples, sim, run, s: SimSettings, started: float, e
             "small_glitches": _by_bone(sim.ref.small_glitches, rig_samples.skeleton.names),
             "root_bone": rig_samples.skeleton.names[0], "floor_height": float(sim.h.floor_height),
             "root_height_start": run.report.root_height_start, "root_height_end": run.report.root_height_end,
-            "settings": _settings_record(s), **(extra_meta or {})}
+            "settings": _settings_record(s), "notes": "\n".join(rig_samples.notes), **(extra_meta or {})}
     action, _, strip = bake.write_bake(obj, rig_samples, frames, channels, s.blend_in, s.blend_out, meta)
     try:
         import bpy
@@ -198,13 +199,16 @@ def bake_character(obj, rig_samples, sim, run, s: SimSettings, started: float, e
         object_name=obj.name, frame_start=rig_samples.frame_start, frame_end=rig_samples.frame_end,
         mean_error_mm=run.report.mean_error * 1000, max_error_mm=run.report.max_error * 1000,
         foot_penetration_mm=run.report.foot_penetration * 1000,
-        seconds=time.perf_counter() - started, action_name=action.name, report=run.report.summary())
+        seconds=time.perf_counter() - started, action_name=action.name, report=run.report.summary(),
+        notes=tuple(rig_samples.notes))
     props = obj.stunt_double
     props.last_mean_error = summary.mean_error_mm
     props.last_max_error = summary.max_error_mm
     props.last_seconds = summary.seconds
     props.last_range = (summary.frame_start, summary.frame_end)
     props.has_result = True
+    if hasattr(props, "last_notes"):
+        props.last_notes = "\n".join(summary.notes)
     return action, summary
 
 

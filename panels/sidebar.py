@@ -5,6 +5,8 @@ breaking the sidebar.
 """
 from __future__ import annotations
 
+import textwrap
+
 import bpy
 
 from ..addon import runner
@@ -247,6 +249,10 @@ def _draw_last_run(layout, context) -> None:
     col.label(text=f"Mean tracking error: {props.last_mean_error:.1f} mm")
     col.label(text=f"Max tracking error: {props.last_max_error:.1f} mm")
     col.label(text=f"Time taken: {props.last_seconds:.2f} s", icon='TIME')
+    for note in filter(None, getattr(props, "last_notes", "").split("\n")):
+        box = layout.box().column(align=True)
+        for k, line in enumerate(textwrap.wrap(note[:1].upper() + note[1:], 48)):
+            box.label(text=line, icon='INFO' if k == 0 else 'BLANK1')
 
 
 class STUNT_DOUBLE_UL_impulses(bpy.types.UIList):

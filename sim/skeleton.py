@@ -9,7 +9,7 @@ from .errors import InvalidSkeleton
 
 MIN_BONE_LENGTH = 5e-4  # metres; Blender keeps bones shorter than this only by accident
 MIN_HEIGHT = 0.3
-MAX_HEIGHT = 5.0
+MAX_HEIGHT = 10.0
 
 
 @dataclass(frozen=True)
@@ -94,16 +94,18 @@ class Skeleton:
 
 
 def check_height(height: float) -> None:
+    """Human sizes from 0.3 m (a doll) to 10 m (a giant robot); beyond, the unit is wrong and the hint says which."""
     if not np.isfinite(height):
         raise InvalidSkeleton("the figure's size is not a finite number; check the armature's transforms")
     if not MIN_HEIGHT <= height <= MAX_HEIGHT:
-        hint = ""
+        from .plausibility import unit_factor
         if height > MAX_HEIGHT:
-            hint = (f" A capture imported in centimetres at scale 1 is {height:.0f} m tall: re-import the BVH "
-                    "with Scale 0.01 (or the clip's unit-to-metre factor), or scale the armature down and "
-                    "apply the scale (Ctrl+A > Scale)")
+            factor, unit = unit_factor(height)
+            hint = (f" It looks like {unit} read as metres ({height * factor:.2f} m at {factor:g} m per unit): "
+                    f"re-import with Scale {factor:g} (the BVH and FBX importers' Scale option), or scale the "
+                    f"armature by {factor:g} and apply the scale (Ctrl+A > Scale)")
         else:
             hint = " Scale the armature up to real size in metres and apply the scale (Ctrl+A > Scale)"
         raise InvalidSkeleton(
-            f"the figure is {height:.3g} m tall, outside the plausible {MIN_HEIGHT}-{MAX_HEIGHT} m human range.{hint}"
+            f"the figure is {height:.3g} m tall, outside the {MIN_HEIGHT}-{MAX_HEIGHT:g} m this accepts.{hint}"
         )

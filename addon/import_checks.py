@@ -1,0 +1,34 @@
+"""What the importers' defaults get wrong, noticed on the armature about to be simulated (issue 11).
+
+Notes, not refusals: each is shown in the run summary and the panel, and stored on the bake.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..sim import plausibility
+from ..sim.anthropometry import HEAD_TOP
+from ..sim.body_parts import recognise
+
+
+def notes(scene, obj, samples) -> tuple[str, ...]:
+    out = []
+    lo, hi = _animation_range(obj)
+    if hi is not None and samples.frame_end == scene.frame_end and hi > samples.frame_end + 1:
+        out.append(f"the scene range ends at frame {scene.frame_end} and cuts the animation, which runs to frame "
+                   f"{hi:g}: set the scene's End (or a custom Stunt Double range) to simulate the rest (the BVH "
+                   "importer leaves scenes at 1-250 unless Update Scene Duration is ticked)")
+    sk = samples.skeleton
+    parts = recognise(sk.names, sk.parents, samples.world_heads[0])
+    height = float(np.max(np.ptp(samples.world_heads, axis=1))) + HEAD_TOP
+    out += plausibility.figure_notes(parts, sk.parents, samples.world_heads, samples.world_rot, samples.fps,
+                                     height, float(getattr(obj.stunt_double, "body_mass", 70.0)))
+    return tuple(out)
+
+
+def _animation_range(obj):
+    from .rig import animation_range
+    try:
+        return animation_range(obj)
+    except Exception:  # no animation: the range check refuses elsewhere with its own message
+        return None, None
