@@ -191,7 +191,9 @@ def remove_track(obj, name: str) -> bool:
 
 def remove_result(obj) -> bool:
     """Delete the baked track and its action, and a next motion placed after it; True if there was one."""
+    from .held_pose import TRACK_NAME as HELD_TRACK_NAME
     from .next_motion import TRACK_NAME as NEXT_TRACK_NAME
+    remove_track(obj, HELD_TRACK_NAME)  # sparse captures' unkeyed channels, held under the result
     handed_off = remove_track(obj, NEXT_TRACK_NAME)
     return remove_track(obj, TRACK_NAME) or handed_off
 

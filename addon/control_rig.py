@@ -169,6 +169,7 @@ def check_playback(scene, obj, samples, run, frames: np.ndarray, blend_in: float
         return
     pick = inner[np.linspace(0, len(inner) - 1, min(5, len(inner))).round().astype(int)]
     heads, _ = run.result.sample(pick)
+    heads = samples.in_place(pick, heads)
     names = samples.skeleton.names
     played = np.empty_like(heads)
     current = scene.frame_current, scene.frame_subframe

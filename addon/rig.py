@@ -5,7 +5,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..sim import segments
+from ..sim import segments, treadmill
 from ..sim.anthropometry import HEAD_TOP
 from ..sim.body_parts import recognise
 from ..sim.errors import InvalidRange, InvalidReference, InvalidSkeleton
@@ -38,6 +38,13 @@ class RigSamples:
     sampler: str = "frame_set"          # how the motion was read: "fcurves" or "frame_set"
     controls: object = None             # control_rig.ControlMap when the bake goes onto a control rig's controls
     notes: tuple = ()                   # importer pitfalls noticed (import_checks), for the run summary
+    treadmill: np.ndarray | None = None  # (3,) m/s: an in-place loop, simulated travelling (sim/treadmill.py)
+
+    def in_place(self, frames: np.ndarray, heads: np.ndarray) -> np.ndarray:
+        """Simulated heads (F, n, 3) at ``frames`` as the bake plays them: an in-place loop shifted back."""
+        if self.treadmill is None:
+            return heads
+        return treadmill.shift(heads, frames, self.frame_start, self.fps, -self.treadmill)
 
 
 def _matrices(collection, prop: str, count: int) -> np.ndarray:
@@ -109,8 +116,13 @@ def _order(bones) -> tuple[list, list[int]]:
     return ordered, [index[b.parent.name] if b.parent is not None else -1 for b in ordered]
 
 
-def sample_rig(scene, obj, frame_start: int, frame_end: int, method: str = "auto") -> RigSamples:
+def sample_rig(scene, obj, frame_start: int, frame_end: int, method: str = "auto",
+               in_place_loops: bool = False) -> RigSamples:
     """Validate and read the armature; the scene's current frame is left as it was.
+
+    ``in_place_loops``: a loop whose feet cycle while the root stays put is handed to the simulation
+    travelling at its walking speed (a moving floor, ``sim/treadmill.py``); ``RigSamples.in_place``
+    shifts the result back.
 
     ``method``: "auto" reads the F-curves where they alone decide the pose and
     steps the scene otherwise, "fcurves" insists (``fast_sample.Ineligible``),
@@ -160,6 +172,15 @@ def sample_rig(scene, obj, frame_start: int, frame_end: int, method: str = "auto
         sampler=sampler, controls=control_rig.find(obj, sub_names),
     )
     samples.notes = import_checks.notes(scene, obj, samples)
+    if in_place_loops:
+        belt = treadmill.belt_velocity(recognise(sub_names, skeleton.parents, world_heads[0]), world_heads,
+                                       samples.fps)
+        if belt is not None:
+            samples.treadmill = belt
+            samples.world_heads = treadmill.shift(world_heads, frames, frame_start, samples.fps, belt)
+            samples.notes += (f"the feet cycle while the root stays put (an in-place loop): simulated on a floor "
+                              f"moving at {np.linalg.norm(belt):.2f} m/s under the figure, so its feet grip; the "
+                              "result stays in place",)
     return samples
 
 

@@ -9,7 +9,7 @@ import numpy as np
 from ..sim import SimSettings, pipeline
 from ..sim.errors import InvalidSetting, StuntDoubleError
 from ..sim.schedule import Impulse, StrengthSchedule, control_frames
-from . import animated, bake, control_rig, controller_layers, next_motion, rig
+from . import animated, bake, control_rig, controller_layers, held_pose, next_motion, rig
 
 VERSION = "0.1.0"
 
@@ -150,6 +150,7 @@ def character_channels(samples: rig.RigSamples, run) -> tuple[np.ndarray, list]:
     """(frames, F-curve channels) of a simulated run, for ``bake_character``."""
     frames = np.arange(samples.frame_start, samples.frame_end + 1).astype(float)
     heads, rots = run.result.sample(frames)
+    heads = samples.in_place(frames, heads)
     if samples.controls is not None:  # a control rig: keyed on its controls (Rigify's FK and torso)
         import bpy
         obj = bpy.data.objects[samples.object_name]
@@ -185,7 +186,10 @@ def bake_character(obj, rig_samples, sim, run, s: SimSettings, started: float, e
             "root_bone": rig_samples.skeleton.names[0], "floor_height": float(sim.h.floor_height),
             "root_height_start": run.report.root_height_start, "root_height_end": run.report.root_height_end,
             "settings": _settings_record(s), "notes": "\n".join(rig_samples.notes), **(extra_meta or {})}
-    action, _, strip = bake.write_bake(obj, rig_samples, frames, channels, s.blend_in, s.blend_out, meta)
+    held = held_pose.unanimated(obj, channels, held_pose.animated_paths(
+        obj, (bake.TRACK_NAME, next_motion.TRACK_NAME, held_pose.TRACK_NAME)))
+    action, track, strip = bake.write_bake(obj, rig_samples, frames, channels, s.blend_in, s.blend_out, meta)
+    held_pose.write(obj, held, frames, track)
     try:
         import bpy
         control_rig.check_playback(bpy.context.scene, obj, rig_samples, run, frames, strip.blend_in, strip.blend_out)
@@ -297,7 +301,7 @@ def _sample_without_previous_bake(scene, obj, frame_start: int, frame_end: int) 
         t.mute = True
     samples = None
     try:
-        samples = rig.sample_rig(scene, obj, frame_start, frame_end)
+        samples = rig.sample_rig(scene, obj, frame_start, frame_end, in_place_loops=True)
         return samples
     finally:
         for t, m in zip(tracks, muted):
