@@ -31,6 +31,14 @@ def choose(obj, bones, parents: list[int], pose: np.ndarray) -> tuple[list[int],
     if not deform:
         raise InvalidSkeleton(f"'{obj.name}' has no deform bones; tick Deform on the bones of the body "
                               "(Bone Properties > Deform)")
+    chosen = getattr(getattr(obj, "stunt_double", None), "body_collection", "")
+    if chosen:
+        members = _collection_members(obj, chosen)
+        deform = [i for i in deform if bones[i].name in members]
+        if not deform:
+            raise InvalidSkeleton(f"bone collection '{chosen}' of '{obj.name}' has no deform bones: pick the "
+                                  "collection that holds the body's deform bones under Advanced > Body Bones, or "
+                                  "clear it to simulate every deform bone")
     dparent = _deform_parents(obj, bones, parents, set(deform))
     children: dict[int, list[int]] = {i: [] for i in deform}
     for i in deform:
@@ -65,6 +73,16 @@ def choose(obj, bones, parents: list[int], pose: np.ndarray) -> tuple[list[int],
     keep = _parents_first(keep, dparent)
     slot = {b: k for k, b in enumerate(keep)}
     return keep, [slot[dparent[b]] if k else -1 for k, b in enumerate(keep)]
+
+
+def _collection_members(obj, name: str) -> set[str]:
+    collections = getattr(obj.data, "collections_all", None) or getattr(obj.data, "collections", None)
+    coll = collections.get(name) if collections is not None else None
+    if coll is None:
+        names = ", ".join(repr(c.name) for c in (collections or ())) or "none"
+        raise InvalidSkeleton(f"Body Bones names bone collection '{name}', which '{obj.data.name}' does not have "
+                              f"(its collections: {names}); pick one or clear the field")
+    return {b.name for b in coll.bones}
 
 
 def _parents_first(keep: list[int], dparent: dict[int, int]) -> list[int]:

@@ -318,6 +318,12 @@ class StuntDoubleSettings(bpy.types.PropertyGroup):
         description="Sliding friction coefficient between the feet and the floor",
         default=1.0, min=0.0, max=5.0, soft_max=2.0, precision=2,
     )
+    body_collection: StringProperty(
+        name="Body Bones",
+        description="Simulate the deform bones of this bone collection (Blender 4.0+) instead of every deform "
+                    "bone, e.g. to leave out accessories, or to pick one figure of several in one armature",
+        default="", options=_STATIC,
+    )
     limb_collisions: EnumProperty(
         name="Limb Collisions",
         description="A figure never collides with itself unless asked: legs crossing, or also forearms and "

@@ -129,6 +129,8 @@ def _draw_main(layout, context) -> None:
     if body is not None:
         body.prop(props, "friction")
         body.prop(props, "limb_collisions")
+        if hasattr(obj.data, "collections"):
+            body.prop_search(props, "body_collection", obj.data, "collections")
 
     layout.separator()
     col = layout.column()

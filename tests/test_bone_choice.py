@@ -61,3 +61,25 @@ def test_two_skeletons_in_one_armature_are_named(empty_file, walk_path):
     assert "'mixamorig:Hips'" in text and "'mixamorig:Hips.001'" in text
     assert "P > Selection" in text and "Ctrl+P" in text and "untick Deform" in text
     assert census() == before
+
+
+def test_a_bone_collection_picks_the_body(empty_file, walk_path, addon):
+    """Of two skeletons in one armature, Advanced > Body Bones (a bone collection) picks the one to simulate."""
+    first = import_bvh(walk_path, 1.0)
+    second = import_bvh(walk_path, 1.0)
+    second.location.x = 2.0
+    for o in (first, second):
+        o.select_set(True)
+    bpy.context.view_layer.objects.active = first
+    bpy.ops.object.join()
+    hero = first.data.collections.new("Hero")
+    for bone in first.data.bones:
+        if not bone.name.endswith(".001"):
+            hero.assign(bone)
+    first.stunt_double.body_collection = "Hero"
+    assert bpy.ops.stunt_double.simulate_range(frame_start=2, frame_end=40) == {"FINISHED"}
+    baked = baked_bones(addon, first)
+    assert "mixamorig:Hips" in baked and not any(b.endswith(".001") for b in baked)
+    first.stunt_double.body_collection = "Nobody"
+    with pytest.raises(RuntimeError, match="'Hero'"):
+        bpy.ops.stunt_double.simulate_range(frame_start=2, frame_end=40)
