@@ -107,7 +107,8 @@ def test_rigify_bake_lands_on_the_fk_controls(rig_file, addon, addon_module):
     shoved = np.linalg.norm(played[:, index] - capture[:, index], axis=2)[inside]
     print(f"Rigify: {len(simulated)} DEF bones simulated, {len(keyed)} controls keyed; {summary.report}; DEF heads "
           f"vs simulation mean {follow.mean() * 1000:.2f} mm, max {follow.max() * 1000:.1f} mm; shoved 200 N*s: "
-          f"{shoved.max() * 1000:.0f} mm off the capture at most")
+          f"{shoved.max() * 1000:.0f} mm off the capture at most; sample {job.timings['sample']:.2f} s, bake "
+          f"{job.timings['bake']:.2f} s for {len(frames)} frames")
     assert len(simulated) >= 20 and "DEF-thigh.L" in simulated and "DEF-upper_arm.R" in simulated
     assert follow.mean() <= 0.015
     assert shoved.max() >= 0.10
