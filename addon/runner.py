@@ -301,7 +301,9 @@ def _sample_without_previous_bake(scene, obj, frame_start: int, frame_end: int) 
         t.mute = True
     samples = None
     try:
-        samples = rig.sample_rig(scene, obj, frame_start, frame_end, in_place_loops=True)
+        # Layers and a hand-off mix in motions of their own; only a plain run stands on the moving floor.
+        samples = rig.sample_rig(scene, obj, frame_start, frame_end,
+                                 in_place_loops=not controller_layers.uses_layers(obj.stunt_double))
         return samples
     finally:
         for t, m in zip(tracks, muted):

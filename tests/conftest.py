@@ -83,3 +83,19 @@ def pytest_sessionfinish(session, exitstatus):
         bpy.ops.preferences.addon_disable(module=ADDON)
     except Exception as exc:  # the run's result stands; say why teardown was not clean
         print(f"note: could not disable {ADDON} at exit: {exc}")
+    session.config.stash[_EXIT_STATUS] = int(exitstatus)
+
+
+_EXIT_STATUS = pytest.StashKey[int]()
+
+
+def pytest_unconfigure(config):
+    """bpy 4.2 crashes at interpreter exit (exit code 139) once Rigify has been enabled, even after it is
+    disabled again (tests/test_rigify.py enables it; bpy 5.0 exits cleanly). There, the exit handlers run and
+    the process ends with the run's own status before the module's teardown."""
+    if "rigify" in sys.modules and bpy.app.version < (4, 3, 0):
+        import atexit
+        atexit._run_exitfuncs()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(config.stash.get(_EXIT_STATUS, 0))

@@ -90,8 +90,8 @@ def test_round_trip_bakes_and_plays_the_capture(request, source, fmt, kwargs, ad
     assert not any(n.endswith("_end") for n in keyed)  # FBX leaf bones mark joints; they are no body
     err = np.linalg.norm(after[:, deform] - before[:, deform], axis=2)[inside]
     meta = strip.action["stunt_double"].to_dict()
-    print(f"{source} {fmt} {kwargs or 'default'}: {len(deform)} bones, frames {start}-{end}: mean {err.mean() * 1000:.2f} mm, "
-          f"max {err.max() * 1000:.1f} mm (report {meta['mean_error_mm']:.2f} mm)")
+    print(f"{source} {fmt} {kwargs or 'default'}: {len(deform)} bones, frames {start}-{end}: "
+          f"mean {err.mean() * 1000:.2f} mm, max {err.max() * 1000:.1f} mm (report {meta['mean_error_mm']:.2f} mm)")
     assert err.mean() <= 0.010
     assert err.max() <= 0.060
 
@@ -120,5 +120,6 @@ def test_same_figure_whatever_the_importer(exported, shared_data, addon):
         assert sorted(got) == sorted(reference), (fmt, kwargs)
         mass = max(abs(got[b][0] / reference[b][0] - 1) for b in reference)
         size = max(abs(got[b][1] / reference[b][1] - 1) for b in reference)
-        print(f"{fmt} {kwargs or 'default'}: masses within {mass * 100:.2f} %, shapes within {size * 100:.2f} % of the BVH's")
+        print(f"{fmt} {kwargs or 'default'}: masses within {mass * 100:.2f} %, "
+              f"shapes within {size * 100:.2f} % of the BVH's")
         assert mass <= 0.02 and size <= 0.05, (fmt, kwargs)

@@ -16,8 +16,28 @@ START, END, SHOVE = 2, 60, 24.0
 FK_SWITCHES = ("upper_arm_parent.L", "upper_arm_parent.R", "thigh_parent.L", "thigh_parent.R")
 
 
-def generate_rig():
+_UI_BASES = (bpy.types.Panel, bpy.types.Menu, bpy.types.Operator, bpy.types.UIList, bpy.types.PropertyGroup)
+
+
+def _ui_classes() -> set:
+    return {c for base in _UI_BASES for c in base.__subclasses__()}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def rigify():
+    """Rigify enabled for this module only; the rig UI script's classes unregistered after it (bpy 4.2
+    crashes at exit with Python panels still registered)."""
+    before = _ui_classes()
     addon_utils.enable("rigify", default_set=True)
+    yield
+    bpy.ops.wm.read_homefile(use_empty=True)
+    for cls in _ui_classes() - before:
+        if getattr(cls, "is_registered", False) and cls.__module__ == "builtins":  # exec'd by rig_ui.py
+            bpy.utils.unregister_class(cls)
+    addon_utils.disable("rigify", default_set=True)
+
+
+def generate_rig():
     bpy.ops.object.armature_human_metarig_add()
     bpy.ops.pose.rigify_generate()
     return bpy.context.object

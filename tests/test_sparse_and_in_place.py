@@ -10,8 +10,7 @@ import re
 import bpy
 import numpy as np
 import synth_bvh
-from blend_helpers import bone_heads, census, import_bvh
-from mathutils import Quaternion
+from blend_helpers import bone_heads, import_bvh
 
 
 def walk_clip(tmp_path, in_place=False, duration=3.0):
