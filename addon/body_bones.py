@@ -69,10 +69,36 @@ def choose(obj, bones, parents: list[int], pose: np.ndarray) -> tuple[list[int],
         keep.append(i)
         if name_segment(bones[i].name) == "head" and i != root:
             continue  # face, eyes and jaw move with the head
-        order.extend(c for c in sorted(children[i]) if not _end_marker(bones[c], children[c]))
+        order.extend(_body_children(i, bones, children, dparent))
     keep = _parents_first(keep, dparent)
     slot = {b: k for k, b in enumerate(keep)}
     return keep, [slot[dparent[b]] if k else -1 for k, b in enumerate(keep)]
+
+
+def _body_children(i: int, bones, children: dict[int, list[int]], dparent: dict[int, int]) -> list[int]:
+    """Bone i's children in the body: end markers left out, a limb's twist segments (``DEF-thigh.L.001``
+    under ``DEF-thigh.L``) merged into it, their own children hanging from i (``dparent`` updated)."""
+    out = []
+    for c in sorted(children[i]):
+        if _end_marker(bones[c], children[c]):
+            continue
+        if _twist_segment(bones[i].name, bones[c].name):
+            for g in _body_children(c, bones, children, dparent):
+                dparent[g] = i
+                out.append(g)
+            continue
+        out.append(c)
+    return out
+
+
+_TWIST_SUFFIX = re.compile(r"^(.*?)(\.\d{3})?$")
+_LIMBS = {"upper_arm", "forearm", "thigh", "shin"}
+
+
+def _twist_segment(parent: str, child: str) -> bool:
+    """A B-bone or twist segment of a limb bone: the same name with a Blender number (``.001``) after it."""
+    base_p, base_c = _TWIST_SUFFIX.match(parent).group(1), _TWIST_SUFFIX.match(child).group(1)
+    return base_p == base_c and child != parent and name_segment(child) in _LIMBS
 
 
 def _collection_members(obj, name: str) -> set[str]:
