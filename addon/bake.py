@@ -171,7 +171,8 @@ def escape(name: str) -> str:
     return name.replace("\\", "\\\\").replace('"', '\\"')
 
 
-_ROLES = {TRACK_NAME: "result", CAPTURE_TRACK_NAME: "capture", "Stunt Double Next": "next"}
+_ROLES = {TRACK_NAME: "result", CAPTURE_TRACK_NAME: "capture", "Stunt Double Next": "next",
+          "Stunt Double Held": "held"}
 
 
 def find_track(obj, name: str = TRACK_NAME):

@@ -9,7 +9,7 @@ import numpy as np
 from ..sim import SimSettings, pipeline
 from ..sim.errors import InvalidSetting, StuntDoubleError
 from ..sim.schedule import Impulse, StrengthSchedule, control_frames
-from . import action_io, animated, bake, controller_layers, next_motion, pending, rig
+from . import action_io, animated, bake, control_rig, controller_layers, held_pose, next_motion, pending, rig
 
 VERSION = "0.1.0"
 
@@ -25,10 +25,11 @@ class RunSummary:
     seconds: float
     action_name: str
     report: str = ""
+    notes: tuple = ()   # importer pitfalls noticed on the rig (addon/import_checks.py)
 
     def text(self) -> str:
         return (f"Simulated '{self.object_name}' frames {self.frame_start}-{self.frame_end} in {self.seconds:.2f} s: "
-                f"{self.report}")
+                f"{self.report}" + "".join(f". Note: {n}" for n in self.notes))
 
 
 def settings_from_props(props, owner: str | None = None) -> SimSettings:
@@ -249,6 +250,11 @@ def character_channels(samples: rig.RigSamples, run) -> tuple[np.ndarray, list]:
     """
     frames = bake_frames(samples, run.result)
     heads, rots = run.result.sample(frames)
+    heads = samples.in_place(frames, heads)
+    if samples.controls is not None:  # a control rig: keyed on its controls (Rigify's FK and torso)
+        import bpy
+        obj = bpy.data.objects[samples.object_name]
+        return frames, control_rig.channels(bpy.context.scene, obj, samples, samples.controls, frames, heads, rots)
     rot, root_loc = bake.simulated_basis(samples, frames, heads, rots)
     channels = bake.channels_for(samples, frames, rot, root_loc)
     res = run.result
@@ -284,12 +290,22 @@ def bake_character(obj, rig_samples, sim, run, s: SimSettings, started: float, e
             "small_glitches": _by_bone(sim.ref.small_glitches, rig_samples.skeleton.names),
             "root_bone": rig_samples.skeleton.names[0], "floor_height": float(sim.h.floor_height),
             "root_height_start": run.report.root_height_start, "root_height_end": run.report.root_height_end,
-            "settings": _settings_record(s), **hand_of_god(run.result), **(extra_meta or {})}
+            "settings": _settings_record(s), "notes": "\n".join(rig_samples.notes), **hand_of_god(run.result),
+            **(extra_meta or {})}
     if bake.ROOT_FORCE_PROPERTY not in obj.keys():
         obj[bake.ROOT_FORCE_PROPERTY] = 1.0
+    held_channels = held_pose.unanimated(obj, channels, held_pose.animated_paths(
+        obj, (bake.TRACK_NAME, next_motion.TRACK_NAME, held_pose.TRACK_NAME)))
     own_notes = []
-    action, _, _ = bake.write_bake(obj, rig_samples, frames, channels, s.blend_in, s.blend_out, meta, own_notes,
-                                   held=run.result.held)
+    action, track, strip = bake.write_bake(obj, rig_samples, frames, channels, s.blend_in, s.blend_out, meta,
+                                           own_notes, held=run.result.held)
+    held_pose.write(obj, held_channels, frames, track)
+    try:
+        import bpy
+        control_rig.check_playback(bpy.context.scene, obj, rig_samples, run, frames, strip.blend_in, strip.blend_out)
+    except StuntDoubleError:
+        bake.clear(obj)
+        raise
     if handoff is not None:
         next_motion.write(obj, handoff, {"version": VERSION, "frame_start": rig_samples.frame_start,
                                          "frame_end": rig_samples.frame_end}, own_notes)
@@ -301,13 +317,16 @@ def bake_character(obj, rig_samples, sim, run, s: SimSettings, started: float, e
         mean_error_mm=run.report.mean_error * 1000, max_error_mm=run.report.max_error * 1000,
         foot_penetration_mm=run.report.foot_penetration * 1000,
         seconds=time.perf_counter() - started, action_name=action.name,
-        report=run.report.summary() + release_text(run.result) + "".join(f". Note: {n}" for n in own_notes))
+        report=run.report.summary() + release_text(run.result) + "".join(f". Note: {n}" for n in own_notes),
+        notes=tuple(rig_samples.notes))
     props = obj.stunt_double
     props.last_mean_error = summary.mean_error_mm
     props.last_max_error = summary.max_error_mm
     props.last_seconds = summary.seconds
     props.last_range = (summary.frame_start, summary.frame_end)
     props.has_result = True
+    if hasattr(props, "last_notes"):
+        props.last_notes = "\n".join(summary.notes)
     return action, summary
 
 
@@ -423,7 +442,9 @@ def _sample_without_previous_bake(scene, obj, frame_start: int, frame_end: int) 
     muted = bake.tracks.mute_own([obj])
     samples = None
     try:
-        samples = rig.sample_rig(scene, obj, frame_start, frame_end)
+        # Layers and a hand-off mix in motions of their own; only a plain run stands on the moving floor.
+        samples = rig.sample_rig(scene, obj, frame_start, frame_end,
+                                 in_place_loops=not controller_layers.uses_layers(obj.stunt_double))
         return samples
     finally:
         bake.tracks.unmute(muted)

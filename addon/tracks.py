@@ -8,6 +8,7 @@ and a user's copy of the action is not ours):
 - ``result``: the baked action on the result strip, with its keyframe
   fingerprint at bake time (a changed fingerprint means the user edited it);
 - ``next``: the aligned copy of the next motion;
+- ``held``: a sparse capture's unkeyed channels, held under the result;
 - ``capture``: the user's active action that the bake moved onto a strip, with
   the strip's name and the active-action settings to put back.
 
@@ -25,7 +26,8 @@ import bpy
 from . import action_io
 
 RECORD = "_stunt_double_nla"  # a leading underscore keeps it out of the Custom Properties panel
-NAMES = {"result": "Stunt Double", "next": "Stunt Double Next", "capture": "Stunt Double Capture"}
+NAMES = {"result": "Stunt Double", "next": "Stunt Double Next", "capture": "Stunt Double Capture",
+         "held": "Stunt Double Held"}
 
 
 def entry(obj, role: str):
@@ -138,7 +140,8 @@ def remove(obj, role: str, notes: list | None = None) -> bool:
 
 
 def remove_result(obj, notes: list | None = None) -> bool:
-    """The result and the next motion placed after it."""
+    """The result, the next motion placed after it and a sparse capture's held channels under it."""
+    remove(obj, "held", notes)
     handed_off = remove(obj, "next", notes)
     return remove(obj, "result", notes) or handed_off
 
