@@ -200,7 +200,8 @@ def keyed_only(obj, channels: list[action_io.Channel]) -> list[action_io.Channel
     alone is never keyed by the bake, so after Clear it is where it was (and the next run reads the same
     capture)."""
     paths = tracks.keyed_paths(obj)
-    return [ch for ch in channels if ch.data_path in paths]
+    own = f'["{ROOT_FORCE_PROPERTY}"]'  # the bake's own record of the root force, not a pose channel
+    return [ch for ch in channels if ch.data_path in paths or ch.data_path == own]
 
 
 def install_result(obj, action, start: float, notes: list | None = None):
@@ -217,9 +218,14 @@ ROOT_FORCE_PROPERTY = "stunt_double_root_force"  # keyed on the bake: 1 while th
 
 def write_bake(obj, rig: RigSamples, frames: np.ndarray, channels: list[action_io.Channel],
                blend_in: float, blend_out: float, metadata: dict, notes: list | None = None,
-               held: bool = False):
-    """Replace any previous result with a new action on the "Stunt Double" track."""
-    channels = keyed_only(obj, channels)
+               held: bool = False, chosen: bool = False):
+    """Replace any previous result with a new action on the "Stunt Double" track.
+
+    ``chosen``: the channels were picked for this rig (a control rig's FK controls and IK/FK switches) and
+    are all written; otherwise only those the capture keys are.
+    """
+    if not chosen:
+        channels = keyed_only(obj, channels)
     remove_result(obj, notes)
     action = action_io.new_baked_action(obj, f"{obj.name}_StuntDouble", frames, channels)
     action["stunt_double"] = metadata

@@ -254,9 +254,10 @@ def character_channels(samples: rig.RigSamples, run) -> tuple[np.ndarray, list]:
     if samples.controls is not None:  # a control rig: keyed on its controls (Rigify's FK and torso)
         import bpy
         obj = bpy.data.objects[samples.object_name]
-        return frames, control_rig.channels(bpy.context.scene, obj, samples, samples.controls, frames, heads, rots)
-    rot, root_loc = bake.simulated_basis(samples, frames, heads, rots)
-    channels = bake.channels_for(samples, frames, rot, root_loc)
+        channels = control_rig.channels(bpy.context.scene, obj, samples, samples.controls, frames, heads, rots)
+    else:
+        rot, root_loc = bake.simulated_basis(samples, frames, heads, rots)
+        channels = bake.channels_for(samples, frames, rot, root_loc)
     res = run.result
     if res.root_hold is not None:
         steps = np.clip(np.round((frames - res.frame_start) / res.fps / res.dt).astype(int), 0, len(res.root_hold) - 1)
@@ -294,11 +295,16 @@ def bake_character(obj, rig_samples, sim, run, s: SimSettings, started: float, e
             **(extra_meta or {})}
     if bake.ROOT_FORCE_PROPERTY not in obj.keys():
         obj[bake.ROOT_FORCE_PROPERTY] = 1.0
-    held_channels = held_pose.unanimated(obj, channels, held_pose.animated_paths(
+    # What the bake writes: the channels the capture keys (bake.keyed_only); any of those that nothing
+    # animates after the push-down is held at its pose under the result.
+    chosen = rig_samples.controls is not None  # a control rig's channels are picked for it, all written
+    written = channels if chosen else bake.keyed_only(obj, channels)
+    pose_channels = [ch for ch in written if ch.data_path != f'["{bake.ROOT_FORCE_PROPERTY}"]']
+    held_channels = held_pose.unanimated(obj, pose_channels, held_pose.animated_paths(
         obj, (bake.TRACK_NAME, next_motion.TRACK_NAME, held_pose.TRACK_NAME)))
     own_notes = []
     action, track, strip = bake.write_bake(obj, rig_samples, frames, channels, s.blend_in, s.blend_out, meta,
-                                           own_notes, held=run.result.held)
+                                           own_notes, held=run.result.held, chosen=chosen)
     held_pose.write(obj, held_channels, frames, track)
     try:
         import bpy

@@ -115,6 +115,7 @@ class SimResult:
     root_hold: np.ndarray | None = None     # (K+1,) its engagement, 0 released to 1 holding
     support_force: np.ndarray | None = None  # (K+1,) vertical force the floor and props carry, N
     contacts: np.ndarray | None = None       # (K+1,) contacts with anything but the figure itself
+    static_depth: np.ndarray | None = None   # (K+1,) deepest into fixed geometry (not the floor), m
     releases: tuple = ()      # (frame, "release"/"engage", reason)
 
     @property
@@ -211,6 +212,7 @@ class Simulation:
         self.root_hold = np.ones(rows)
         self.support_force = np.zeros(rows)
         self.contacts = np.zeros(rows, dtype=np.int32)  # contacts of this figure with anything but itself
+        self.static_depth = np.zeros(rows)  # deepest this figure is into fixed geometry (walls, ledges), m
         self._mq = np.zeros(self.model.nv)
         self.targets = IntervalTargets.from_reference(reference, humanoid)
         # Reference-model errors (model minus capture), one row per joint, then root linear and angular:
@@ -277,6 +279,8 @@ class Simulation:
         # Alone on the capture's floor there is nothing to hit or fall off: skip the checks.
         self._in_scene = bool((~self._own_geom & ~self._floor_geom).any())
         self._geom_code_list = self._geom_code.tolist()
+        # Fixed world geometry other than the floor: what a body part must never go into.
+        self._fixed_list = ((self.model.geom_bodyid == 0) & ~self._own_geom & ~self._floor_geom).tolist()
         self._yield = 1.0
         weight = 9.81 * humanoid.total_mass
         self.release = RootRelease(
@@ -343,6 +347,7 @@ class Simulation:
         self._sole_point = np.zeros(3)
         self._support_now = 0.0
         self._contacts_now = 0
+        self._static_depth_now = 0.0
         self._standing = False
         self._pressing = 0.0  # the steady part of the hardest contact force, N
         self._pressing_rate = reference.dt / PRESSING_TIME
@@ -943,6 +948,7 @@ class Simulation:
         feet_on.clear()
         self._support_now = 0.0
         self._contacts_now = 0
+        self._static_depth_now = 0.0
         ncon = d.ncon
         if not ncon:
             self._foot_contact[:] = False
@@ -956,6 +962,8 @@ class Simulation:
         normal_zs = contact.frame[:, 2].tolist()
         support = 0.0
         count = 0
+        static_depth = 0.0
+        fixed = self._fixed_list
         blows = None
         cop, load = self._foot_cop, self._foot_load
         for i in range(ncon):
@@ -965,6 +973,10 @@ class Simulation:
             if total != _OWN and total != _OWN + _OTHER:
                 continue
             count += 1
+            if fixed[g1] or fixed[g2]:
+                depth = -float(contact.dist[i])
+                if depth > static_depth:
+                    static_depth = depth
             addr = addrs[i]
             normal = abs(float(efc_force[addr])) if addr >= 0 else 0.0
             # The normal runs from geom1 to geom2: its z, turned to point into the figure.
@@ -990,6 +1002,7 @@ class Simulation:
                 blows.append((own, normal * self.settings.impact_scale))
         self._support_now = support
         self._contacts_now = count
+        self._static_depth_now = static_depth
         self._foot_contact[:] = False
         if feet_on:
             self._foot_contact[list(feet_on)] = True
@@ -1090,6 +1103,7 @@ class Simulation:
         row = min(self.k + 1, len(self.support_force) - 1)
         self.support_force[row] = self._support_now
         self.contacts[row] = self._contacts_now
+        self.static_depth[row] = self._static_depth_now
         if self._recover_from is not None:
             return
         if not self._model_zero:
@@ -1317,6 +1331,7 @@ class Simulation:
                          wall_time=self.wall_time, mj_steps=self.mj_steps, range_steps=self.ref.steps,
                          held=self.held, root_wrench=self.root_wrench[:n], root_hold=self.root_hold[:n],
                          support_force=self.support_force[:n], contacts=self.contacts[:n],
+                         static_depth=self.static_depth[:n],
                          releases=tuple((float(self.ref.frame_of_step(k)), what, why)
                                         for k, what, why in self.release.events))
 

@@ -48,8 +48,11 @@ import numpy as np
 SEGMENT_RADII = {
     "pelvis": 0.085, "spine": 0.085, "chest": 0.100, "neck": 0.050, "head": 0.095, "clavicle": 0.040,
     "upper_arm": 0.045, "forearm": 0.035, "hand": 0.030, "finger": 0.012, "thigh": 0.070, "shin": 0.050,
-    "foot": 0.045, "toe": 0.025, "other": 0.030,
+    "foot": 0.030, "toe": 0.018, "other": 0.030,
 }
+# The add-on's feet are boxes whose sole lies a ball-of-foot height under the toe joint, not capsules: a
+# capsule of the foot's full width (0.045) around the ankle-to-ball line reaches a centimetre or more under
+# that sole, so feet and toes are measured with their boxes' half-thickness instead.
 REFERENCE_HEIGHT = 1.75
 # Longest capsule (m, 1.75 m adult) of a bone with no children. Blender invents tails for zero-length
 # BVH end joints (Bandai's Toes_L gets 118 mm, pointing wherever its parent pointed in the rest pose,

@@ -21,7 +21,7 @@ def walk_path(tmp_path):
 def baked_bones(addon, obj) -> set[str]:
     strip = obj.animation_data.nla_tracks["Stunt Double"].strips[0]
     return {re.match(r'pose\.bones\["(.+?)"\]', fc.data_path).group(1)
-            for fc in addon.addon.action_io.iter_fcurves(strip.action)}
+            for fc in addon.addon.action_io.iter_fcurves(strip.action) if fc.data_path.startswith("pose.bones")}
 
 
 def add_bone(obj, name, head, tail, parent=None, deform=False):

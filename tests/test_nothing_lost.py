@@ -125,7 +125,8 @@ def test_user_strips_on_the_result_track_survive(walk, mod):
     simulate()
     result = mod("bake").find_track(walk)
     mine = user_action(walk, "MyStrip")
-    result.strips.new("My strip", 100, mine)
+    strip = result.strips.new("My strip", 100, mine)
+    strip.extrapolation = 'NOTHING'  # a strip of the user's after the range (a held one would cover the result)
     simulate()
     assert any(s.name == "My strip" for t in walk.animation_data.nla_tracks for s in t.strips)
     assert clear() == {"FINISHED"}
