@@ -7,7 +7,11 @@ BPY_42 := 4.2.23
 BPY_50 := 5.0.1
 # The numpy that Blender 4.2-5.0 ship; without the pin pip pulls numpy 2 beside bpy 4.2.
 NUMPY := 1.26.4
-MUJOCO := 4.0.1
+# mujoco-core: the release the zips bundle (blender_manifest.toml) and the oldest one still supported.
+# The suite runs on the engine its zip bundles, so the 4.0.1 run uses zips built with --mujoco $(MUJOCO_OLD).
+MUJOCO := 4.1.0
+MUJOCO_OLD := 4.0.1
+DIST_OLD := dist-mj401
 PY42 := $(VENV)/bpy42/bin/python
 PY50 := $(VENV)/bpy50/bin/python
 BVH ?=
@@ -17,17 +21,18 @@ PYTEST_ARGS ?= -q
 SOURCES := $(shell find __init__.py blender_manifest.toml README.md addon operators panels sim -type f \
              \( -name '*.py' -o -name '*.toml' -o -name '*.md' \) 2>/dev/null)
 
-.PHONY: all venv extension test test-42 test-50 test-gui demo bench clean help
+.PHONY: all venv extension test test-42 test-50 test-50-old test-gui demo bench clean help
 
 all: test
 
 help:
 	@echo "make demo       simulate a built-in walk (or BVH=clip.bvh) and save out/demo.blend"
 	@echo "make demo SCENE=obstacle|wall|topple|kick|car|ledge|boxes|tunnel|layers|handoff   a stunt scene -> out/<name>.blend"
-	@echo "make test       build the extension and run the suite on bpy $(BPY_42) and $(BPY_50)"
+	@echo "make test       build the extension and run the suite on bpy $(BPY_42) and $(BPY_50) with mujoco-core $(MUJOCO),"
+	@echo "                and on bpy $(BPY_50) with mujoco-core $(MUJOCO_OLD)"
 	@echo "make extension  build and validate dist/stunt_double-*.zip"
 	@echo "make test-gui   real-window tests: Debian's Blender 3.4 under Xvfb, screenshots in out/gui/"
-	@echo "make bench      print speed ratios"
+	@echo "make bench      print speed ratios on mujoco-core $(MUJOCO) and $(MUJOCO_OLD) side by side"
 
 $(VENV)/bpy42/.ready:
 	$(PYTHON) -m venv $(VENV)/bpy42
@@ -56,6 +61,10 @@ dist/.built: $(VENV)/bpy50/.ready $(SOURCES)
 	$(PY50) tools/build_extension.py --blender-python $(PY50) --output-dir dist
 	touch $@
 
+$(DIST_OLD)/.built: $(VENV)/bpy50/.ready $(SOURCES)
+	$(PY50) tools/build_extension.py --blender-python $(PY50) --output-dir $(DIST_OLD) --mujoco $(MUJOCO_OLD)
+	touch $@
+
 extension: dist/.built
 
 test-42: $(VENV)/bpy42/.ready dist/.built
@@ -64,13 +73,16 @@ test-42: $(VENV)/bpy42/.ready dist/.built
 test-50: $(VENV)/bpy50/.ready dist/.built
 	cd tests && STUNT_DOUBLE_DIST=$(CURDIR)/dist ../$(PY50) -m pytest $(PYTEST_ARGS) --ignore=gui .
 
-test: test-42 test-50
+test-50-old: $(VENV)/bpy50/.ready $(DIST_OLD)/.built
+	cd tests && STUNT_DOUBLE_DIST=$(CURDIR)/$(DIST_OLD) ../$(PY50) -m pytest $(PYTEST_ARGS) --ignore=gui .
+
+test: test-42 test-50 test-50-old
 
 # Real-window tests (issue 6): installs blender/xvfb/xdotool/imagemagick/python3-numpy if missing, fetches the
 # mujoco-core wheel for Blender's Python into build/gui, then drives Debian's Blender 3.4 under Xvfb.
 GUI_CACHE := build/gui
 test-gui: $(VENV)/bpy50/.ready
-	tests/gui/provision.sh $(GUI_CACHE) $(PY50)
+	MUJOCO=$(MUJOCO) tests/gui/provision.sh $(GUI_CACHE) $(PY50)
 	STUNT_DOUBLE_GUI=1 STUNT_DOUBLE_GUI_CACHE=$(CURDIR)/$(GUI_CACHE) STUNT_DOUBLE_GUI_OUT=$(CURDIR)/out/gui \
 		$(PY50) -m pytest -p no:cacheprovider --confcutdir tests/gui $(PYTEST_ARGS) tests/gui
 
@@ -81,8 +93,8 @@ else
 	$(PY50) tools/demo.py --dist dist --output out/demo.blend $(if $(BVH),--bvh "$(BVH)")
 endif
 
-bench: $(VENV)/bpy50/.ready dist/.built
-	$(PY50) tools/bench.py --dist dist
+bench: $(VENV)/bpy50/.ready dist/.built $(DIST_OLD)/.built
+	$(PY50) tools/bench.py --dist dist --dist $(DIST_OLD)
 
 # issue 14: batch throughput with 1 and 2 workers and the overhead per job against single-shot processes
 .PHONY: bench-batch
@@ -90,4 +102,4 @@ bench-batch: $(VENV)/bpy50/.ready $(VENV)/batch/.ready
 	$(PY50) tools/bench_batch.py
 
 clean:
-	rm -rf dist wheels out .pytest_cache tests/.pytest_cache
+	rm -rf dist $(DIST_OLD) wheels out .pytest_cache tests/.pytest_cache

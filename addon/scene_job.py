@@ -216,6 +216,9 @@ class SceneJob:
                 dyn[g] = g >= 0
         rows = dyn & (m.geom_solref[:, 0] > 0) & (m.geom_solref[:, 0] < floor)
         m.geom_solref[rows, 0] = floor
+        # MuJoCo 4.1+: a prop meets the floor through an explicit pair (sim.world.pair_props_with_floor).
+        pairs = (dyn[m.pair_geom1] | dyn[m.pair_geom2]) & (m.pair_solref[:, 0] > 0) & (m.pair_solref[:, 0] < floor)
+        m.pair_solref[pairs, 0] = floor
 
     def _check_start(self) -> None:
         """A figure that starts inside a collider would be blown out of it: say so instead."""

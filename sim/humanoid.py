@@ -17,6 +17,7 @@ from . import anthropometry as anth
 from .anthropometry import ROOT_FORCE_G, ROOT_TORQUE
 from . import quat
 from .body_parts import BonePart, bone_groups, recognise
+from .engine import GEOM_SOLMIX
 from .errors import InvalidSetting, InvalidSkeleton
 from .skeleton import Skeleton
 from .stance import geom_bottoms, soles_along, stance_from_soles
@@ -150,7 +151,7 @@ def build_scene(characters: list[CharacterModelInput], colliders=(), *, control_
     count = len(characters)
     prefixes = [""] if count == 1 else [f"c{i}_" for i in range(count)]
     pending = [_add_character(spec, inp, prefixes[i], character_bits(i, count)) for i, inp in enumerate(characters)]
-    world = world_mod.add_colliders(spec, list(colliders), count)
+    world = world_mod.add_colliders(spec, list(colliders), count, max(inp.friction for inp in characters))
     floor = None
     if ground != "NONE":
         ct, ca = world_bits(count, dynamic=False)
@@ -161,11 +162,13 @@ def build_scene(characters: list[CharacterModelInput], colliders=(), *, control_
         floor = floor_parent.add_geom(name=FLOOR, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05],
                                         contype=ct, conaffinity=ca,
                                         friction=[characters[0].friction, 0.005, 0.0001],
-                                        rgba=[0.5, 0.55, 0.6, 1], solref=CONTACT_SOLREF,
-                                        # The floor takes the other geom's softness: a figure's is the floor's
-                                        # own, a prop's is the prop stiffness of world.PROP_SOLREF. Mixed, a
-                                        # box leaning on its edge creeps at mm/s and never sleeps.
-                                        solmix=0.0)
+                                        rgba=[0.5, 0.55, 0.6, 1], solref=CONTACT_SOLREF)
+        # The floor takes the other geom's softness: a figure's is the floor's own, a prop's is the prop
+        # stiffness of world.PROP_SOLREF. Mixed, a box leaning on its edge creeps at mm/s and never sleeps.
+        if GEOM_SOLMIX:
+            floor.solmix = 0.0
+        else:
+            world_mod.pair_props_with_floor(spec, list(colliders), FLOOR, characters[0].friction)
     model = spec.compile()
     floor_z = 0.0
     if ground == "CAPTURE":

@@ -15,6 +15,7 @@ import mujoco
 import numpy as np
 
 from . import quat
+from .engine import GEOM_SOLMIX
 from .errors import InvalidSetting
 
 GROUNDS = ("CAPTURE", "ZERO", "NONE")
@@ -27,6 +28,9 @@ KINEMATIC_MASS = 1e5  # kg: nothing a figure does slows it down
 CONTACT_SOLREF = [0.0025, 1.0]
 CONTACT_SOLIMP = [0.95, 0.99, 0.001, 0.5, 2.0]
 PROP_SOLREF = [0.005, 1.0]
+# Without solmix (MuJoCo 4.1+): static and kinematic colliders outrank figures and props, so their
+# stiffness is used as is (4.0.1: solmix 1000 against 1).
+FIXED_PRIORITY = 1
 
 
 @dataclass(frozen=True)
@@ -87,7 +91,9 @@ class World:
         return [c for c in self.colliders if c.role != "STATIC"]
 
 
-def add_colliders(spec: mujoco.MjSpec, colliders: list[Collider], characters: int) -> World:
+def add_colliders(spec: mujoco.MjSpec, colliders: list[Collider], characters: int,
+                  figure_friction: float = 0.0) -> World:
+    """The colliders' bodies and geoms; ``figure_friction``: the largest friction of the figures' geoms."""
     from .humanoid import world_bits
     world = World(colliders)
     if colliders:
@@ -101,6 +107,7 @@ def add_colliders(spec: mujoco.MjSpec, colliders: list[Collider], characters: in
         # collision and the solver until something awake touches it or a force is applied to it. The
         # figures never sleep (their root actuator keeps them awake), nor do kinematic movers.
         spec.option.enableflags |= mujoco.mjtEnableBit.mjENBL_SLEEP
+    prop_friction = max((c.friction for c in colliders if c.role == "DYNAMIC"), default=0.0)
     seen = set()
     for c in colliders:
         c.check()
@@ -125,10 +132,17 @@ def add_colliders(spec: mujoco.MjSpec, colliders: list[Collider], characters: in
         # Fixed geometry is as stiff as the step allows; a prop resting on a prop is not (a stack of
         # boxes at one-substep stiffness launches itself), so props stay at two substeps.
         solref = CONTACT_SOLREF if c.role != "DYNAMIC" else PROP_SOLREF
+        friction = c.friction
+        if not GEOM_SOLMIX and c.role != "DYNAMIC":
+            # The higher-priority geom gives the friction too: keep MuJoCo's usual larger-of-the-two.
+            friction = max(c.friction, figure_friction, prop_friction)
         geom = parent.add_geom(name="geom_" + c.name, type=kind, pos=pos, quat=q, contype=ct, conaffinity=ca,
-                               friction=[c.friction, 0.005, 0.0001], solref=solref,
-                               solimp=CONTACT_SOLIMP, solmix=1000.0 if c.role != "DYNAMIC" else 1.0,
+                               friction=[friction, 0.005, 0.0001], solref=solref, solimp=CONTACT_SOLIMP,
                                rgba=[0.7, 0.6, 0.45, 1] if c.role == "DYNAMIC" else [0.55, 0.55, 0.6, 1])
+        if GEOM_SOLMIX:
+            geom.solmix = 1000.0 if c.role != "DYNAMIC" else 1.0
+        elif c.role != "DYNAMIC":
+            geom.priority = FIXED_PRIORITY
         if c.shape == "HULL":
             mesh = spec.add_mesh(name="mesh_" + c.name)
             mesh.uservert = np.asarray(c.vertices, dtype=float).ravel().tolist()
@@ -139,6 +153,26 @@ def add_colliders(spec: mujoco.MjSpec, colliders: list[Collider], characters: in
         if c.role != "STATIC":
             geom.mass = KINEMATIC_MASS if c.role == "KINEMATIC" else float(c.mass)
     return world
+
+
+def pair_props_with_floor(spec: mujoco.MjSpec, colliders: list[Collider], floor: str, floor_friction: float) -> None:
+    """Without solmix (MuJoCo 4.1+): each dynamic prop meets the floor through an explicit pair.
+
+    4.0.1 gives the floor solmix 0 so that a prop's contact with it takes the prop's own softness (mixed,
+    a box leaning on its edge creeps at mm/s and never sleeps). 4.1 would average the two; the pair keeps
+    the prop's solref and solimp, with the larger friction as before. A pair replaces the geoms' own
+    contact between the same two geoms.
+    """
+    if GEOM_SOLMIX:
+        return
+    for c in colliders:
+        if c.role == "DYNAMIC":
+            pair = spec.add_pair(name="floor_" + c.name, geomname1=floor, geomname2="geom_" + c.name)
+            pair.condim = 3
+            f = max(c.friction, floor_friction)
+            pair.friction = [f, f, 0.005, 0.0001, 0.0001]
+            pair.solref = PROP_SOLREF
+            pair.solimp = CONTACT_SOLIMP
 
 
 MOVER_MARGIN_STEPS = 1.5  # a kinematic mover's contact margin, in steps of its own travel

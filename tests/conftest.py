@@ -44,7 +44,9 @@ if not DATA.is_dir():
 
 def pytest_report_header(config):
     state = "found" if DATA.is_dir() else "MISSING: real-clip tests will be skipped"
-    return [f"blender (bpy) {bpy.app.version_string}, add-on module {ADDON}", f"shared data {DATA}: {state}"]
+    import mujoco
+    return [f"blender (bpy) {bpy.app.version_string}, add-on module {ADDON}, mujoco-core {mujoco.__version__}",
+            f"shared data {DATA}: {state}"]
 
 
 @pytest.fixture(scope="session")

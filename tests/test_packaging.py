@@ -7,8 +7,10 @@ Needs the zips from ``tools/build_extension.py``; the dist directory comes from
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
+import tomllib
 import zipfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -45,6 +47,22 @@ def zip_names(blender_platform: str) -> list[str]:
         return zf.namelist()
 
 
+def zip_wheels(blender_platform: str) -> list[str]:
+    """The wheel list of the manifest inside the zip (`build_extension.py --mujoco` swaps the release)."""
+    with zipfile.ZipFile(blender_env.find_extension_zip(DIST, blender_platform)) as zf:
+        return tomllib.loads(zf.read("blender_manifest.toml").decode("utf-8")).get("wheels", [])
+
+
+def any_release(wheel: str) -> str:
+    return re.sub(r"mujoco_core-[^-]+-", "mujoco_core-*-", Path(wheel).name)
+
+
+def bundled_release() -> str:
+    versions = {Path(w).name.split("-")[1] for w in zip_wheels(blender_env.blender_platform())}
+    assert len(versions) == 1, versions
+    return versions.pop()
+
+
 @pytest.mark.parametrize("blender_platform", PLATFORMS)
 def test_zip_exists_per_platform(blender_platform: str) -> None:
     assert blender_env.find_extension_zip(DIST, blender_platform).stat().st_size > 0
@@ -65,9 +83,12 @@ def test_zip_has_code_and_only_its_own_wheels(blender_platform: str) -> None:
     assert not unwanted, f"dev-only files packaged: {unwanted}"
 
     packaged_wheels = {Path(n).name for n in names if n.startswith("wheels/")}
-    expected = {Path(w).name for w in MANIFEST["wheels"] if wheel_for_platform(w, blender_platform)}
+    expected = {Path(w).name for w in zip_wheels(blender_platform) if wheel_for_platform(w, blender_platform)}
     assert expected, f"manifest lists no wheel for {blender_platform}"
     assert packaged_wheels == expected
+    # The repository's manifest, at most with another mujoco-core release.
+    assert {any_release(w) for w in expected} == {any_release(w) for w in MANIFEST["wheels"]
+                                                  if wheel_for_platform(w, blender_platform)}
     assert not any("numpy" in w or w.startswith("mujoco-") for w in packaged_wheels)
 
 
@@ -112,6 +133,8 @@ def test_bundled_mujoco_wheel_is_used(installed_module: str) -> None:
 
     site_packages = blender_env.extension_site_packages()
     assert Path(mujoco.__file__).is_relative_to(site_packages), mujoco.__file__
+    assert mujoco.__version__ == bundled_release()
+    assert mujoco.__version__ != "4.0.0"  # unsupported (pyproject: !=4.0.0)
     model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='1'/></worldbody></mujoco>")
     assert model.ngeom == 1
 

@@ -34,11 +34,13 @@ def penetration(scene, names):
 def test_static_obstacle_is_not_crossed():
     cap = clip_capture("walk", "unity", duration=4.0)
     box = Collider("box", "STATIC", "BOX", size=(1.0, 0.15, 0.25), position=(0.0, -2.0, 0.25))
-    scene = pipeline.prepare_scene([character(cap)], cap.frame_start, cap.frame_end, [box])
+    # No recover window: it would pull the figure onto the capture's end pose, inside the box.
+    scene = pipeline.prepare_scene([character(cap, recover_frames=0)], cap.frame_start, cap.frame_end, [box])
     deepest = penetration(scene, ["box"])
     res = scene.characters[0].result()
     print(f"walk into a 0.5 m box: deepest penetration {deepest * 1000:.1f} mm")
-    assert deepest <= 0.01
+    # 1.2 mm on MuJoCo 4.0.1, 1.7 mm on 4.1.0; a box mixed half way to the figure's softness gives 10 mm.
+    assert deepest <= 0.005
     # The capture walks straight through the box; the double cannot: its feet stay out of the box.
     assert np.abs(res.body_pos - scene.characters[0].ref.heads).max() > 0.05
 
@@ -216,3 +218,82 @@ def test_opt_in_limb_collisions():
     # Crossing legs now meet: a walk whose feet pass close sees leg-leg contacts, and still tracks.
     run = pipeline.simulate(*clip_capture("walk", "unity", duration=3.0).args(), sim.SimSettings(limb_collisions="LIMBS"))
     assert run.report.mean_error < 0.01
+
+
+def _contacts(m, d):
+    """Each contact as (kind of geom 1, kind of geom 2) -> (solref, solimp, friction), kinds sorted."""
+    def kind(g):
+        name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
+        return name if name in ("floor", "geom_wall", "geom_crate") else "figure"
+    out = {}
+    for i in range(d.ncon):
+        c = d.contact[i]
+        key = tuple(sorted((kind(c.geom[0]), kind(c.geom[1]))))
+        out.setdefault(key, []).append((c.solref.copy(), c.solimp.copy(), c.friction.copy()))
+    return out
+
+
+def test_contact_softness_is_the_same_on_every_engine():
+    """Walls as stiff as the step allows, props at their own softness on the floor and half way against a
+    figure, whether MuJoCo mixes by solmix (4.0.1) or by priority and explicit pairs (4.1+)."""
+    from stunt_double.sim import engine, humanoid, world
+    cap = clip_capture("walk", "unity", duration=1.0)
+    wall = Collider("wall", "STATIC", "BOX", size=(0.1, 1.5, 1.2), position=(5.0, 0.0, 1.2), friction=0.5)
+    crate = Collider("crate", "DYNAMIC", "BOX", size=(0.15, 0.15, 0.15), position=(0.0, 3.0, 0.15),
+                     mass=5.0, friction=0.7)
+    scene = pipeline.prepare_scene([character(cap)], cap.frame_start, cap.frame_end, [wall, crate])
+    m = scene.model
+    h = scene.characters[0].h
+    floor_z = h.floor_height
+    crate_q = scene.world.qpos_adr["crate"]
+    crate_solref = m.geom_solref[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "geom_crate")]
+    d = mujoco.MjData(m)
+    d.qpos[:] = scene.data.qpos
+    root = h.root_qpos[:3]
+    # 1. The crate sunk 5 mm into the floor and 5 mm into the wall's face (x = 4.9); the figure is away.
+    d.qpos[crate_q:crate_q + 3] = [4.9 - 0.145, 0.0, floor_z + 0.145]
+    mujoco.mj_forward(m, d)
+    got = _contacts(m, d)
+    assert ("floor", "geom_crate") in got and ("geom_crate", "geom_wall") in got
+    for solref, solimp, friction in got[("floor", "geom_crate")]:
+        np.testing.assert_allclose(solref, crate_solref, rtol=1e-12)
+        np.testing.assert_allclose(solimp, world.CONTACT_SOLIMP, rtol=1e-12)
+        assert friction[0] == pytest.approx(1.0)           # the larger of the floor's (figure's) and the crate's
+    for solref, solimp, friction in got[("geom_crate", "geom_wall")]:
+        assert solref[0] == pytest.approx(world.CONTACT_SOLREF[0], rel=0.01)  # the wall's, not the crate's
+        assert friction[0] >= 0.7
+    # 2. The crate inside the figure's trunk, the figure inside the wall.
+    d.qpos[crate_q:crate_q + 3] = d.qpos[root[:3]]
+    mujoco.mj_forward(m, d)
+    got = _contacts(m, d)
+    assert ("figure", "geom_crate") in got
+    for solref, _, friction in got[("figure", "geom_crate")]:
+        np.testing.assert_allclose(solref[0], (humanoid.CONTACT_SOLREF[0] + crate_solref[0]) / 2, rtol=1e-12)
+        assert friction[0] == pytest.approx(1.0)
+    d.qpos[crate_q:crate_q + 3] = [0.0, 3.0, floor_z + 0.15]
+    d.qpos[root[0]] += 5.0
+    mujoco.mj_forward(m, d)
+    got = _contacts(m, d)
+    assert ("figure", "geom_wall") in got
+    for solref, solimp, friction in got[("figure", "geom_wall")]:
+        assert solref[0] == pytest.approx(world.CONTACT_SOLREF[0], rel=0.01)
+        np.testing.assert_allclose(solimp, world.CONTACT_SOLIMP, rtol=0.01)
+        assert friction[0] == pytest.approx(1.0)           # the larger of the figure's and the wall's
+    print(f"mujoco {mujoco.__version__}: solmix {engine.GEOM_SOLMIX}, contact kinds {sorted(got)}")
+
+
+def test_a_stack_of_boxes_stands_still():
+    """20 dynamic 0.3 m boxes, 5 wide and 4 high, 2 mm apart, beside a standing figure: after 2 s none has
+    moved more than a few millimetres (props too stiff against each other launch the stack; props mixed
+    with the floor's softness creep)."""
+    cap = clip_capture("idle", "unity", duration=2.0)
+    side, gap = 0.3, 0.002
+    boxes = [Collider(f"box{n:02d}", "DYNAMIC", "BOX", size=(side / 2,) * 3,
+                      position=((n % 5 - 2) * (side + gap), -2.0, side / 2 + (n // 5) * (side + gap)), mass=3.0)
+             for n in range(20)]
+    scene = pipeline.prepare_scene([character(cap)], cap.frame_start, cap.frame_end, boxes, ground="ZERO")
+    scene.run()
+    poses = scene.mover_poses()
+    moved = max(np.linalg.norm(poses[b.name][-1, :3] - poses[b.name][0, :3]) for b in boxes)
+    print(f"stack of 20 boxes after {cap.frame_end - cap.frame_start} frames: moved at most {moved * 1000:.1f} mm")
+    assert moved < 0.01

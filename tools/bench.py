@@ -1,14 +1,26 @@
-"""make bench: speed ratios measured in one run (no absolute timing claims).
+"""make bench: speed ratios on every engine, side by side, from interleaved runs (no absolute timing claims).
 
-- simulate / raw mj_step: the controlled simulation's wall time against plain
-  mj_step calls on the same model for the same number of steps;
+Each ``--dist`` is an extension build bundling one mujoco-core release (``make bench`` passes the
+4.1 and the 4.0.1 builds). Every build gets its own worker process, since one Python can load only one
+MuJoCo; the coordinator asks them for one sample at a time, in turn, so a change in the machine's load
+falls on every engine alike. Each line gives the median and the minimum over the samples.
+
+- simulate / raw mj_step: the controlled simulation against plain mj_step calls on the same model for
+  the same number of steps; MRAC adds: the adaptive run's ratio less the fixed-gain run's;
 - (sampling + bake) / simulate: Blender-side cost against the physics;
-- real-time factor: simulated seconds per wall second.
+- real-time factor: simulated seconds per second;
+- raw mj_step / first engine's: how much longer an engine takes than the first to step the same model.
+
+Times are the main thread's CPU time (``time.thread_time``): the simulation is single-threaded, and
+other processes on a shared machine then only add noise, not time.
 """
 from __future__ import annotations
 
 import argparse
 import importlib
+import json
+import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -22,6 +34,9 @@ import blender_env  # noqa: E402
 import numpy as np  # noqa: E402
 import synth_bvh  # noqa: E402
 
+MARK = "@@bench "  # a worker's answer line; anything else on its stdout is Blender's chatter
+CMU_SCALE = 0.056444
+
 
 def raw_step_time(sim) -> float:
     """Plain mj_step on the same model for the same number of steps, no controller in the loop.
@@ -33,148 +48,276 @@ def raw_step_time(sim) -> float:
     import mujoco
     sim._set_targets(0)  # springs, gains and the root target of the first step, then hands off
     model, data = sim.model, sim.data
-    t = time.perf_counter()
+    t = time.thread_time()
     for _ in range(sim.ref.steps):
         mujoco.mj_step(model, data, sim.h.substeps)
-    return time.perf_counter() - t
+    return time.thread_time() - t
 
 
-def bench_clip(bpy, mod, label: str, bvh: Path, scale: float, seconds: float, fps: float | None = None) -> None:
-    bpy.ops.wm.read_homefile(use_empty=True)
-    bpy.ops.import_anim.bvh(filepath=str(bvh), global_scale=scale, update_scene_fps=True, update_scene_duration=True)
-    obj = bpy.context.object
-    scene = bpy.context.scene
-    fps = scene.render.fps / scene.render.fps_base
-    lo, hi = (int(v) for v in obj.animation_data.action.frame_range)
-    start = lo + 1
-    end = min(hi, start + int(round(seconds * fps)))
-    runner = importlib.import_module(mod + ".addon.runner")
-    ratios = {}
-    for mode in ("MANUAL", "ADAPTIVE"):
-        obj.stunt_double.gain_mode = mode
-        settings = runner.settings_from_props(obj.stunt_double)
-        # Best of REPEATS for each side: a short run on a shared machine is noisy.
-        sims, raws = [], []
-        for _ in range(REPEATS):
-            job = runner.SimulationJob(scene, obj, start, end, settings)
-            while job.step(1000):
-                pass
-            sims.append(job.sim.wall_time)
-            raws.append(raw_step_time(runner.SimulationJob(scene, obj, start, end, settings).sim))
-        ratios[mode] = min(sims) / min(raws)
-    sim = job.sim
-    summary = job.finish(obj)
-    t = dict(job.timings, simulate=min(sims))
-    raw = min(raws)
-    duration = (end - start) / fps
-    print(f"{label}: {end - start} frames at {fps:g} fps = {duration:.2f} s, {sim.ref.steps} control steps x "
-          f"{sim.h.substeps} substeps, {len(sim.h.skeleton)} bodies")
-    print(f"  simulate / raw mj_step          {ratios['ADAPTIVE']:6.2f}   (target <= 1.5; MANUAL gains "
-          f"{ratios['MANUAL']:.2f}, so MRAC adds {ratios['ADAPTIVE'] - ratios['MANUAL']:+.2f}, target <= 0.2)")
-    print(f"  (sample + bake) / simulate      {(t['sample'] + t['bake']) / t['simulate']:6.2f}   (target <= 0.25)")
-    print(f"  real-time factor                {duration / t['simulate']:6.1f} x")
-    print(f"  build / simulate                {t['build'] / t['simulate']:6.2f}")
-    print(f"  {summary.report}")
-    print("  seconds: " + ", ".join(f"{k} {v:.3f}" for k, v in t.items()) + f", raw {raw:.3f}"
-          + f"; sampled by {job.rig.sampler}")
+def run_job(job) -> float:
+    """CPU seconds of the job's stepping loop."""
+    t = time.thread_time()
+    while job.step(1000):
+        pass
+    return time.thread_time() - t
 
 
-def bench_scene(bpy, mod, work: Path, seconds: float = 10.0, boxes: int = 20) -> None:
-    """Two walkers (one enabled beside the active one) and a stack of dynamic boxes in one world."""
-    import mujoco
-    import demo_scenes
-    runner = importlib.import_module(mod + ".addon.runner")
-    clip = work / "scene_walk.bvh"
-    synth_bvh.write_bvh(synth_bvh.generate(motion="walk", duration=seconds + 0.5, fps=30, naming="mixamo"), clip)
-    bpy.ops.wm.read_homefile(use_empty=True)
-    objs = []
-    for n, x in enumerate((0.0, 1.2)):
-        bpy.ops.import_anim.bvh(filepath=str(clip), global_scale=1.0, update_scene_fps=True,
-                                update_scene_duration=True)
-        obj = bpy.context.object
-        obj.name = f"Walker{n}"
-        obj.location.x = x
-        obj.stunt_double.enabled = True
-        objs.append(obj)
-    side = 0.3
-    for n in range(boxes):
-        col, row = n % 5, n // 5
-        demo_scenes.add_box(f"Box{n:02d}", (side, side, side), (0.6 + (col - 2) * (side + 0.002), -2.0,
-                                                               side / 2 + row * (side + 0.002)),
-                            role='DYNAMIC', mass=3.0, friction=0.6)
-    demo_scenes.select(objs[0])
-    scene = bpy.context.scene
-    fps = scene.render.fps / scene.render.fps_base
-    lo, hi = (int(v) for v in objs[0].animation_data.action.frame_range)
-    start, end = lo + 1, min(hi, lo + 1 + int(round(seconds * fps)))
-    settings = runner.settings_from_props(objs[0].stunt_double)
-    sims, raws = [], []
-    for _ in range(REPEATS):
-        job = runner.SimulationJob(scene, objs[0], start, end, settings)
+# ---------------------------------------------------------------------------------------------------- worker
+
+
+class Worker:
+    """Runs inside one Blender (bpy) process with one extension build installed."""
+
+    def __init__(self, bpy, mod: str, work: Path) -> None:
+        self.bpy, self.mod, self.work = bpy, mod, work
+        self.runner = importlib.import_module(mod + ".addon.runner")
+        self.loaded = None
+
+    def load_clip(self, bvh: str, scale: float) -> None:
+        bpy = self.bpy
+        if self.loaded == (bvh, scale):
+            return
+        bpy.ops.wm.read_homefile(use_empty=True)
+        bpy.ops.import_anim.bvh(filepath=bvh, global_scale=scale, update_scene_fps=True, update_scene_duration=True)
+        self.loaded = (bvh, scale)
+
+    def clip(self, bvh: str, scale: float, seconds: float) -> dict:
+        """One sample: a fixed-gain run, an adaptive run (baked) and a raw run of the same model."""
+        self.load_clip(bvh, scale)
+        obj = self.bpy.context.object
+        scene = self.bpy.context.scene
+        fps = scene.render.fps / scene.render.fps_base
+        lo, hi = (int(v) for v in obj.animation_data.action.frame_range)
+        start = lo + 1
+        end = min(hi, start + int(round(seconds * fps)))
+        out = {}
+        for mode in ("MANUAL", "ADAPTIVE"):
+            obj.stunt_double.gain_mode = mode
+            settings = self.runner.settings_from_props(obj.stunt_double)
+            job = self.runner.SimulationJob(scene, obj, start, end, settings)
+            out[mode] = run_job(job)
+        sim = job.sim
+        summary = job.finish(obj)
+        out.update(raw=raw_step_time(self.runner.SimulationJob(scene, obj, start, end, settings).sim),
+                   sample=job.timings["sample"], bake=job.timings["bake"], build=job.timings["build"],
+                   duration=(end - start) / fps,
+                   title=f"{end - start} frames at {fps:g} fps = {(end - start) / fps:.2f} s, {sim.ref.steps} "
+                         f"control steps x {sim.h.substeps} substeps, {len(sim.h.skeleton)} bodies; "
+                         f"sampled by {job.rig.sampler}",
+                   report=summary.report)
+        return out
+
+    def scene(self, seconds: float, boxes: int) -> dict:
+        """Two walkers (one enabled beside the active one) and a stack of dynamic boxes in one world."""
+        import demo_scenes
+        import mujoco
+        bpy = self.bpy
+        clip = self.work / "scene_walk.bvh"
+        if not clip.exists():
+            synth_bvh.write_bvh(synth_bvh.generate(motion="walk", duration=seconds + 0.5, fps=30, naming="mixamo"),
+                                clip)
+        if self.loaded != ("scene", seconds, boxes):
+            bpy.ops.wm.read_homefile(use_empty=True)
+            for n, x in enumerate((0.0, 1.2)):
+                bpy.ops.import_anim.bvh(filepath=str(clip), global_scale=1.0, update_scene_fps=True,
+                                        update_scene_duration=True)
+                obj = bpy.context.object
+                obj.name = f"Walker{n}"
+                obj.location.x = x
+                obj.stunt_double.enabled = True
+            side = 0.3
+            for n in range(boxes):
+                col, row = n % 5, n // 5
+                demo_scenes.add_box(f"Box{n:02d}", (side, side, side), (0.6 + (col - 2) * (side + 0.002), -2.0,
+                                                                       side / 2 + row * (side + 0.002)),
+                                    role='DYNAMIC', mass=3.0, friction=0.6)
+            self.loaded = ("scene", seconds, boxes)
+        first = bpy.data.objects["Walker0"]
+        demo_scenes.select(first)
+        scene = bpy.context.scene
+        fps = scene.render.fps / scene.render.fps_base
+        lo, hi = (int(v) for v in first.animation_data.action.frame_range)
+        start, end = lo + 1, min(hi, lo + 1 + int(round(seconds * fps)))
+        settings = self.runner.settings_from_props(first.stunt_double)
+        job = self.runner.SimulationJob(scene, first, start, end, settings)
         sim = job.sim
         data0 = mujoco.MjData(sim.model)
         data0.qpos[:], data0.qvel[:] = sim.data.qpos, sim.data.qvel
-        while job.step(1000):
-            pass
-        sims.append(sim.wall_time)
+        simulate = run_job(job)
         sub = sim.characters[0].h.substeps
-        t = time.perf_counter()
+        t = time.thread_time()
         for _ in range(sim.ref.steps):
             mujoco.mj_step(sim.model, data0, sub)
-        raws.append(time.perf_counter() - t)
-    summary = job.finish(objs[0])
-    duration = (end - start) / fps
-    print(f"scene: 2 walkers + {boxes} dynamic boxes, {end - start} frames = {duration:.2f} s, "
-          f"{sim.ref.steps} control steps x {sub} substeps, nbody {sim.model.nbody}")
-    print(f"  real-time factor                {duration / min(sims):6.1f} x   (target >= 10 on one core)")
-    print(f"  simulate / raw mj_step          {min(sims) / min(raws):6.2f}")
-    print("  seconds: " + ", ".join(f"{k} {v:.3f}" for k, v in job.timings.items()) + f", raw {min(raws):.3f}")
-    print(f"  {summary.report}")
+        raw = time.thread_time() - t
+        summary = job.finish(first)
+        return dict(simulate=simulate, raw=raw, duration=(end - start) / fps,
+                    title=f"2 walkers + {boxes} dynamic boxes, {end - start} frames = {(end - start) / fps:.2f} s, "
+                          f"{sim.ref.steps} control steps x {sub} substeps, nbody {sim.model.nbody}",
+                    report=summary.report)
+
+    def knob(self, clips: list[str]) -> dict:
+        return {"lines": one_knob(self.bpy, self.mod, [Path(c) for c in clips])}
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--dist", type=Path, default=REPO / "dist")
-    ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data")
-    ap.add_argument("--quick", action="store_true", help="skip the per-clip gain grid search")
-    ap.add_argument("--scene-only", action="store_true", help="only the stunt-scene speed item")
-    args = ap.parse_args(argv)
+def worker_main(dist: Path) -> int:
     profile = tempfile.TemporaryDirectory(prefix="stunt_double_bench_")
     blender_env.prepare_user_dirs(Path(profile.name))
     import bpy
-    mod = blender_env.install_extension(blender_env.find_extension_zip(args.dist))
-    work = Path(profile.name)
-    bench_scene(bpy, mod, work)
-    if args.scene_only:
-        return 0
-    for fps in (30, 60):
-        clip = work / f"walk{fps}.bvh"
-        synth_bvh.write_bvh(synth_bvh.generate(motion="walk", duration=10.5, fps=fps, naming="mixamo"), clip)
-        bench_clip(bpy, mod, f"generated 10 s walk @ {fps} fps", clip, 1.0, 10.0)
-    real = args.data / "bvh" / "cmu_cgspeed_motionbuilder" / "01_14.bvh"
-    if real.is_file():
-        bench_clip(bpy, mod, "CMU 01_14 (first 10 s, 120 fps)", real, 0.056444, 10.0)
-    if (args.data / "bvh").is_dir() and not args.quick:
-        one_knob(bpy, mod, sorted((args.data / "bvh").glob("*/*.bvh")))
+    mod = blender_env.install_extension(blender_env.find_extension_zip(dist))
+    import mujoco
+    worker = Worker(bpy, mod, Path(profile.name))
+
+    def answer(value: dict) -> None:
+        sys.stdout.write(MARK + json.dumps(value) + "\n")
+        sys.stdout.flush()
+    answer({"mujoco": mujoco.__version__, "bpy": bpy.app.version_string})
+    for line in sys.stdin:
+        cmd = json.loads(line)
+        answer(getattr(worker, cmd.pop("do"))(**cmd))
+    return 0
+
+
+# ------------------------------------------------------------------------------------------------ coordinator
+
+
+class Engine:
+    """A worker process for one extension build."""
+
+    def __init__(self, dist: Path) -> None:
+        self.proc = subprocess.Popen([sys.executable, __file__, "--worker", "--dist", str(dist)],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
+        hello = self._read()
+        self.name = f"mujoco {hello['mujoco']}"
+
+    def _read(self) -> dict:
+        for line in self.proc.stdout:
+            if line.startswith(MARK):
+                return json.loads(line[len(MARK):])
+        raise RuntimeError(f"bench worker exited with {self.proc.wait()}")
+
+    def ask(self, **cmd) -> dict:
+        self.proc.stdin.write(json.dumps(cmd) + "\n")
+        self.proc.stdin.flush()
+        return self._read()
+
+    def close(self) -> None:
+        self.proc.stdin.close()
+        self.proc.wait()
+
+
+def interleaved(engines: list[Engine], repeats: int, **cmd) -> list[list[dict]]:
+    """``repeats`` samples from every engine, taken in turn; per engine, the list of its samples."""
+    out = [[] for _ in engines]
+    for _ in range(repeats):
+        for i, e in enumerate(engines):
+            out[i].append(e.ask(**cmd))
+    return out
+
+
+def table(engines: list[Engine], rows: list[tuple[str, list[list[float]], str]]) -> None:
+    """One line per quantity: median and minimum on each engine."""
+    print(f"  {'':34s}" + "".join(f"{e.name:>22s}" for e in engines))
+    print(f"  {'':34s}" + "".join(f"{'median':>12s}{'min':>10s}" for _ in engines))
+    def cell(value: float, width: int, fmt: str) -> str:  # fmt such as ".2f" or "+.2f"
+        sign = "+" if fmt.startswith("+") else ""
+        return format(value, f">{sign}{width}{fmt.lstrip('+')}")
+    for label, per_engine, fmt in rows:
+        cells = "".join(cell(statistics.median(v), 12, fmt) + cell(min(v), 10, fmt) for v in per_engine)
+        print(f"  {label:34s}{cells}")
+
+
+def engine_rows(samples: list[list[dict]], key: str) -> list[tuple[str, list[list[float]], str]]:
+    """Each engine's raw mj_step time against the first engine's, sample by sample."""
+    base = [s[key] for s in samples[0]]
+    return [("raw mj_step / first engine's", [[s[key] / b for b, s in zip(base, mine)] for mine in samples],
+             ".2f")]
+
+
+def report_clip(engines: list[Engine], label: str, samples: list[list[dict]]) -> None:
+    print(f"\n{label}: {samples[0][0]['title']}")
+    adaptive = [[s["ADAPTIVE"] / s["raw"] for s in mine] for mine in samples]
+    manual = [[s["MANUAL"] / s["raw"] for s in mine] for mine in samples]
+    table(engines, [
+        ("simulate / raw mj_step", adaptive, ".2f"),
+        ("  fixed gains (MANUAL)", manual, ".2f"),
+        ("  MRAC adds", [[a - m for a, m in zip(av, mv)] for av, mv in zip(adaptive, manual)], "+.2f"),
+        ("(sample + bake) / simulate", [[(s["sample"] + s["bake"]) / s["ADAPTIVE"] for s in mine] for mine in samples],
+         ".2f"),
+        ("build / simulate", [[s["build"] / s["ADAPTIVE"] for s in mine] for mine in samples], ".2f"),
+        ("real-time factor", [[s["duration"] / s["ADAPTIVE"] for s in mine] for mine in samples], ".1f"),
+        *engine_rows(samples, "raw"),
+    ])
+    for e, mine in zip(engines, samples):
+        print(f"  {e.name}: {mine[-1]['report']}")
+
+
+def report_scene(engines: list[Engine], samples: list[list[dict]]) -> None:
+    print(f"\nscene: {samples[0][0]['title']}")
+    table(engines, [
+        ("real-time factor", [[s["duration"] / s["simulate"] for s in mine] for mine in samples], ".1f"),
+        ("simulate / raw mj_step", [[s["simulate"] / s["raw"] for s in mine] for mine in samples], ".2f"),
+        *engine_rows(samples, "raw"),
+    ])
+    for e, mine in zip(engines, samples):
+        print(f"  {e.name}: {mine[-1]['report']}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--dist", type=Path, action="append",
+                    help="an extension build (repeat for each engine; default: dist)")
+    ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data")
+    ap.add_argument("--repeats", type=int, default=REPEATS, help="samples per engine and item")
+    ap.add_argument("--quick", action="store_true", help="skip the per-clip gain grid search")
+    ap.add_argument("--scene-only", action="store_true", help="only the stunt-scene speed item")
+    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    dists = args.dist or [REPO / "dist"]
+    if args.worker:
+        return worker_main(dists[0])
+    engines = [Engine(d) for d in dists]
+    try:
+        print(f"{args.repeats} interleaved samples per engine and item; CPU time of the main thread")
+        report_scene(engines, interleaved(engines, args.repeats, do="scene", seconds=10.0, boxes=20))
+        if args.scene_only:
+            return 0
+        work = tempfile.TemporaryDirectory(prefix="stunt_double_bench_clips_")
+        for fps in (30, 60):
+            clip = Path(work.name) / f"walk{fps}.bvh"
+            synth_bvh.write_bvh(synth_bvh.generate(motion="walk", duration=10.5, fps=fps, naming="mixamo"), clip)
+            report_clip(engines, f"generated 10 s walk @ {fps} fps",
+                        interleaved(engines, args.repeats, do="clip", bvh=str(clip), scale=1.0, seconds=10.0))
+        real = args.data / "bvh" / "cmu_cgspeed_motionbuilder" / "01_14.bvh"
+        if real.is_file():
+            report_clip(engines, "CMU 01_14 (first 10 s, 120 fps)",
+                        interleaved(engines, args.repeats, do="clip", bvh=str(real), scale=CMU_SCALE, seconds=10.0))
+        if (args.data / "bvh").is_dir() and not args.quick:
+            clips = [str(c) for c in sorted((args.data / "bvh").glob("*/*.bvh"))]
+            print(f"\n{engines[0].name}:")
+            print("\n".join(engines[0].ask(do="knob", clips=clips)["lines"]))
+    finally:
+        for e in engines:
+            e.close()
     return 0
 
 
 REPEATS = 5
-SCALES = {"bandai_namco_dataset1": 0.01, "cmu_cgspeed_motionbuilder": 0.056444, "cmu_cgspeed_3dsmax": 0.056444}
+SCALES = {"bandai_namco_dataset1": 0.01, "cmu_cgspeed_motionbuilder": CMU_SCALE, "cmu_cgspeed_3dsmax": CMU_SCALE}
 GRID_JOINT_HZ = (4.0, 6.0, 8.0, 10.0, 13.0, 16.0)
 GRID_ROOT_HZ = (3.0, 5.0, 8.0)
 
 
-def one_knob(bpy, mod, clips) -> None:
+def one_knob(bpy, mod, clips) -> list[str]:
     """MRAC with one settling time for every clip against fixed gains grid-searched per clip."""
     rig = importlib.import_module(mod + ".addon.rig")
     sim = importlib.import_module(mod + ".sim")
     pipeline = importlib.import_module(mod + ".sim.pipeline")
     grid = [(j, r) for j in GRID_JOINT_HZ for r in GRID_ROOT_HZ]
     table = {}
-    print(f"\nOne knob across clips: MRAC t_s = {sim.SimSettings().settling_time} s (root "
-          f"{sim.SimSettings().root_settling_time} s) on every clip vs a {len(grid)}-point fixed-gain grid "
-          f"(joint {GRID_JOINT_HZ} Hz x root {GRID_ROOT_HZ} Hz); mean bone error, mm")
+    lines = []
+    lines.append(f"\nOne knob across clips: MRAC t_s = {sim.SimSettings().settling_time} s (root "
+                 f"{sim.SimSettings().root_settling_time} s) on every clip vs a {len(grid)}-point fixed-gain grid "
+                 f"(joint {GRID_JOINT_HZ} Hz x root {GRID_ROOT_HZ} Hz); mean bone error, mm")
     for clip in clips:
         bpy.ops.wm.read_homefile(use_empty=True)
         bpy.ops.import_anim.bvh(filepath=str(clip), global_scale=SCALES.get(clip.parent.name, 1.0),
@@ -195,12 +338,13 @@ def one_knob(bpy, mod, clips) -> None:
         adaptive = mean_error(sim.SimSettings())
         best = min(fixed, key=fixed.get)
         table[clip.name] = (adaptive, fixed)
-        print(f"  {clip.name:32s} MRAC {adaptive:5.2f}   best fixed {fixed[best]:5.2f} at {best[0]:g}/{best[1]:g} Hz"
-              f"   ratio {adaptive / fixed[best]:.2f} (target <= 1.2)")
+        lines.append(f"  {clip.name:32s} MRAC {adaptive:5.2f}   best fixed {fixed[best]:5.2f} at {best[0]:g}/{best[1]:g} Hz"
+                     f"   ratio {adaptive / fixed[best]:.2f} (target <= 1.2)")
     overall = min(grid, key=lambda g: sum(v[1][g] for v in table.values()))
-    print(f"  single best fixed setting for all clips: {overall[0]:g}/{overall[1]:g} Hz, mean "
-          f"{np.mean([v[1][overall] for v in table.values()]):.2f} mm; MRAC mean "
-          f"{np.mean([v[0] for v in table.values()]):.2f} mm")
+    lines.append(f"  single best fixed setting for all clips: {overall[0]:g}/{overall[1]:g} Hz, mean "
+                 f"{np.mean([v[1][overall] for v in table.values()]):.2f} mm; MRAC mean "
+                 f"{np.mean([v[0] for v in table.values()]):.2f} mm")
+    return lines
 
 
 if __name__ == "__main__":

@@ -4,16 +4,20 @@
 Usage::
 
     python tools/build_extension.py --blender-python .venv/bpy50/bin/python --output-dir dist
+    python tools/build_extension.py --blender-python .venv/bpy50/bin/python --output-dir dist-mj401 --mujoco 4.0.1
 
 Steps: fetch the wheels listed in ``blender_manifest.toml`` into ``wheels/`` (gitignored) with
 ``pip download``, check them against the sha256 pins below, run ``blender_ext.py build
 --split-platforms`` and ``blender_ext.py validate`` on every zip, then print the zip paths.
+``--mujoco VERSION`` bundles another pinned mujoco-core release instead of the manifest's (the
+sources are staged in a temporary copy whose manifest names that release's wheels).
 """
 
 from __future__ import annotations
 
 import argparse
 import hashlib
+import re
 import shutil
 import subprocess
 import sys
@@ -30,6 +34,19 @@ MANIFEST = "blender_manifest.toml"
 # Pinned so a re-uploaded or tampered wheel can't slip into a release.
 # Update together with the manifest's `wheels` list.
 WHEEL_SHA256: dict[str, str] = {
+    "mujoco_core-4.1.0-cp311-cp311-manylinux_2_27_x86_64.manylinux_2_28_x86_64.whl":
+        "bd020e033ab0679caff92e2776a906ef27b5f0bf729377a56089a7548aef7710",
+    "mujoco_core-4.1.0-cp311-cp311-win_amd64.whl":
+        "e78d07067f885b01868f88b589d643bb8759b612231bf683c7cf89346d599880",
+    "mujoco_core-4.1.0-cp311-cp311-macosx_11_0_arm64.whl":
+        "aa6cc91dc1d3502e13de3effb660e4ae1f3eac3ffe1159bdc960e36796c9e841",
+    "mujoco_core-4.1.0-cp313-cp313-manylinux_2_27_x86_64.manylinux_2_28_x86_64.whl":
+        "30daedac2e9f54f2b8cd24228ed831ebea1802d83bae776b5f471c4f09fbf910",
+    "mujoco_core-4.1.0-cp313-cp313-win_amd64.whl":
+        "7c97d779e9212aa28d931ee10e91b266dc47ca611b85cd8734d0476aa090fcd0",
+    "mujoco_core-4.1.0-cp313-cp313-macosx_11_0_arm64.whl":
+        "085b790f38081a12cea7c3dfede8c2129d4048288c227463e55387b157646279",
+    # 4.0.1, the oldest supported engine: `--mujoco 4.0.1` builds zips that bundle it (make test runs one).
     "mujoco_core-4.0.1-cp311-cp311-manylinux_2_27_x86_64.manylinux_2_28_x86_64.whl":
         "be28c0c7587347ef996b4de0487264e9da296282082b092bae211a9163e9aed6",
     "mujoco_core-4.0.1-cp311-cp311-win_amd64.whl":
@@ -130,7 +147,7 @@ def ensure_wheels(source_dir: Path, wheels_rel: list[str], pip_python: str) -> N
             )
     listed = {Path(rel).name for rel in wheels_rel}
     for stray in sorted((source_dir / "wheels").glob("*.whl")):
-        if stray.name not in listed:
+        if stray.name not in listed and stray.name not in WHEEL_SHA256:
             # Harmless (the manifest excludes wheels/ except listed wheels), but worth knowing.
             print(f"note: ignoring unlisted wheel {stray.relative_to(source_dir)}")
 
@@ -143,7 +160,30 @@ def run_cli(python: str, blender_ext: Path, *args: str) -> None:
         raise BuildError(f"`{' '.join(cmd)}` failed:\n{output}")
 
 
-def build(source_dir: Path, output_dir: Path, blender_python: str, blender_ext: Path | None) -> list[Path]:
+_STAGE_IGNORE = shutil.ignore_patterns(".git", ".venv", "dist*", "build", "wheels", "out", "tests", "tools", "docs",
+                                       "__pycache__", ".pytest_cache", "*.blend", "*.blend1")
+
+
+def stage_with_mujoco(source_dir: Path, version: str, stage: Path) -> Path:
+    """A copy of the extension sources in ``stage`` whose manifest bundles mujoco-core ``version``."""
+    text = (source_dir / MANIFEST).read_text(encoding="utf-8")
+    staged, count = re.subn(r"mujoco_core-[0-9][0-9A-Za-z.]*-", f"mujoco_core-{version}-", text)
+    if not count:
+        raise BuildError(f"{MANIFEST} lists no mujoco_core wheels to swap for {version}")
+    shutil.copytree(source_dir, stage, ignore=_STAGE_IGNORE)
+    (stage / MANIFEST).write_text(staged, encoding="utf-8")
+    # Downloads land in (and are reused from) the real wheels/ folder.
+    (source_dir / "wheels").mkdir(exist_ok=True)
+    (stage / "wheels").symlink_to(source_dir / "wheels", target_is_directory=True)
+    return stage
+
+
+def build(source_dir: Path, output_dir: Path, blender_python: str, blender_ext: Path | None,
+          mujoco: str | None = None) -> list[Path]:
+    if mujoco:
+        with tempfile.TemporaryDirectory(prefix="stunt_double_stage_") as tmp:
+            stage = stage_with_mujoco(source_dir, mujoco, Path(tmp) / source_dir.name)
+            return build(stage, output_dir, blender_python, blender_ext)
     manifest = load_manifest(source_dir)
     if not (source_dir / "__init__.py").exists():
         raise BuildError(f"{source_dir}/__init__.py is missing; nothing to package")
@@ -181,9 +221,12 @@ def main(argv: list[str] | None = None) -> int:
                         help="extension root containing blender_manifest.toml (default: repo root)")
     parser.add_argument("--blender-ext", type=Path, default=None,
                         help="explicit path to bl_pkg/cli/blender_ext.py (default: found via bpy)")
+    parser.add_argument("--mujoco", default=None, metavar="VERSION",
+                        help="bundle this pinned mujoco-core release instead of the manifest's (e.g. 4.0.1)")
     args = parser.parse_args(argv)
     try:
-        zips = build(args.source_dir.resolve(), args.output_dir.resolve(), args.blender_python, args.blender_ext)
+        zips = build(args.source_dir.resolve(), args.output_dir.resolve(), args.blender_python, args.blender_ext,
+                     args.mujoco)
     except BuildError as ex:
         print(f"build_extension: error: {ex}", file=sys.stderr)
         return 1

@@ -5,7 +5,8 @@
 set -uo pipefail
 CACHE=${1:-build/gui}
 PIP_PYTHON=${2:-python3}
-MUJOCO=${MUJOCO:-4.0.1}
+# 4.1.0 ships cp311 manylinux wheels, which Debian 12's Python 3.11 (Blender 3.4.1) loads.
+MUJOCO=${MUJOCO:-4.1.0}
 mkdir -p "$CACHE"
 
 need=()
@@ -29,13 +30,14 @@ fi
 BPY_VER=$(/usr/bin/python3 -c 'import sys; print("%d.%d" % sys.version_info[:2])' 2>/dev/null || echo 3.11)
 TAG=cp${BPY_VER/./}
 SITE="$CACHE/site-$TAG"
-if [ ! -d "$SITE/mujoco" ]; then
+if [ ! -d "$SITE/mujoco" ] || [ "$(cat "$SITE/.mujoco-version" 2>/dev/null)" != "$MUJOCO" ]; then
     mkdir -p "$CACHE/wheels"
     "$PIP_PYTHON" -m pip download --quiet --disable-pip-version-check --no-deps --only-binary=:all: \
         --python-version "$BPY_VER" --platform manylinux_2_28_x86_64 -d "$CACHE/wheels" "mujoco-core==$MUJOCO" &&
     WHEEL=$(ls "$CACHE"/wheels/mujoco_core-"$MUJOCO"-"$TAG"-*manylinux*x86_64*.whl | head -1) &&
-    rm -rf "$SITE.tmp" && "$PIP_PYTHON" -m zipfile -e "$WHEEL" "$SITE.tmp" && mv "$SITE.tmp" "$SITE" ||
+    rm -rf "$SITE.tmp" && "$PIP_PYTHON" -m zipfile -e "$WHEEL" "$SITE.tmp" && echo "$MUJOCO" >"$SITE.tmp/.mujoco-version" &&
+        rm -rf "$SITE" && mv "$SITE.tmp" "$SITE" ||
         echo "test-gui: could not fetch the mujoco-core wheel; the GUI tests will be skipped" >&2
 fi
-echo "test-gui: mujoco-core for Blender's Python in $SITE"
+echo "test-gui: mujoco-core $(cat "$SITE/.mujoco-version" 2>/dev/null) for Blender's Python in $SITE"
 exit 0
