@@ -19,7 +19,10 @@ bl_info = {
 
 # Submodules are imported on register(), so importing this package (e.g. a test runner
 # collecting the repository) needs neither bpy nor mujoco.
+# bl_info["version"] stays a literal (Blender reads it without running this file); the code reads the
+# version from blender_manifest.toml (addon/version.py), and tests/test_habits.py checks they agree.
 _cli_handle = None
+_mujoco_warnings = None
 
 
 def _modules():
@@ -31,11 +34,13 @@ def _modules():
 
 
 def register():
-    global _cli_handle
+    global _cli_handle, _mujoco_warnings
     import bpy
 
     from .addon import cli
+    from .sim import engine
 
+    _mujoco_warnings = engine.route_warnings()
     for module in _modules():
         module.register()
     if hasattr(bpy.utils, "register_cli_command"):  # Blender 4.2+
@@ -46,8 +51,11 @@ def unregister():
     global _cli_handle
     import bpy
 
+    from .sim import engine
+
     if _cli_handle is not None:
         bpy.utils.unregister_cli_command(_cli_handle)
         _cli_handle = None
     for module in reversed(_modules()):
         module.unregister()
+    engine.restore_warnings(_mujoco_warnings)

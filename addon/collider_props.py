@@ -11,6 +11,8 @@ property annotations as objects, not strings.)
 import bpy
 from bpy.props import EnumProperty, FloatProperty, PointerProperty
 
+from .properties import known_unit
+
 ROLES = (
     ('NONE', "None", "Not part of the simulation"),
     ('STATIC', "Static", "Fixed geometry: walls, ledges, terrain"),
@@ -53,6 +55,7 @@ class StuntDoubleCollider(bpy.types.PropertyGroup):
         name="Mass",
         description="Mass of a Dynamic collider in kilograms",
         default=10.0, min=0.001, max=100000.0, soft_min=0.1, soft_max=1000.0, precision=2, options=_STATIC,
+        **known_unit('MASS'),
     )
     friction: FloatProperty(
         name="Friction",

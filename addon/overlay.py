@@ -25,12 +25,16 @@ View-only settings live in ``Scene.stunt_double_view``: they describe how the
 scene is looked at, not how it is simulated.
 """
 
+import logging
+
 import bpy
 import numpy as np
 from bpy.app.handlers import persistent
 from bpy.props import BoolProperty, FloatProperty, FloatVectorProperty, IntProperty, PointerProperty
 
 from . import bake, pending
+
+log = logging.getLogger(__package__)
 
 # Colours of the error ramp: small -> medium -> large.
 GREEN = (0.15, 0.9, 0.25, 1.0)
@@ -273,7 +277,7 @@ def _schedule_sample(obj_name: str) -> None:
         try:
             ensure_capture(scene, obj)
         except Exception as ex:  # never let a timer raise
-            print(f"Stunt Double: capture ghost sampling failed for '{obj_name}': {ex}")
+            log.warning("capture ghost sampling failed for '%s': %s", obj_name, ex)
         _redraw()
         return None
 

@@ -24,16 +24,21 @@ PART_GROUPS = ("spine", "head", "arm_l", "arm_r", "leg_l", "leg_r")
 PART_LABELS = ("Spine", "Neck/Head", "Left Arm", "Right Arm", "Left Leg", "Right Leg")
 
 
-def _time_unit() -> dict:
-    """``unit='TIME_ABSOLUTE'`` (seconds, whatever the frame rate) where this Blender knows it."""
+def known_unit(unit: str) -> dict:
+    """``unit=...`` for a float property where this Blender knows the unit, else nothing.
+
+    'TIME_ABSOLUTE' shows seconds whatever the frame rate; 'FREQUENCY' (Hz) is newer than Blender 4.2.
+    """
     try:
         units = bpy.types.FloatProperty.bl_rna.properties["unit"].enum_items.keys()
     except (AttributeError, KeyError):
         return {}
-    return {"unit": 'TIME_ABSOLUTE'} if 'TIME_ABSOLUTE' in units else {}
+    return {"unit": unit} if unit in units else {}
 
 
-_SECONDS = _time_unit()
+_SECONDS = known_unit('TIME_ABSOLUTE')
+_KILOGRAMS = known_unit('MASS')
+_HERTZ = known_unit('FREQUENCY')
 
 GAIN_MODES = (
     ('ADAPTIVE', "Adaptive", "Gains adapt online (model-reference adaptive PD); you set a settling time"),
@@ -209,6 +214,7 @@ class StuntDoubleSettings(bpy.types.PropertyGroup):
         description="Total mass of the simulated humanoid in kilograms, spread over the body parts "
                     "by standard anthropometric ratios",
         default=70.0, min=1.0, max=1000.0, soft_min=20.0, soft_max=200.0, step=100, precision=1,
+        **_KILOGRAMS,
     )
 
     # Joint servos ---------------------------------------------------------------------------
@@ -216,7 +222,7 @@ class StuntDoubleSettings(bpy.types.PropertyGroup):
         name="Joint Stiffness",
         description="Manual gains: natural frequency of the joint servos in Hz: higher follows the capture more "
                     "tightly, lower looks looser and heavier",
-        default=10.0, min=0.0, max=40.0, soft_max=25.0, precision=2,
+        default=10.0, min=0.0, max=40.0, soft_max=25.0, precision=2, **_HERTZ,
     )
     joint_damping: FloatProperty(
         name="Joint Damping",
@@ -300,7 +306,7 @@ class StuntDoubleSettings(bpy.types.PropertyGroup):
     root_stiffness: FloatProperty(
         name="Root Stiffness",
         description="Manual gains: natural frequency of the root actuator in Hz",
-        default=5.0, min=0.0, max=40.0, soft_max=20.0, precision=2,
+        default=5.0, min=0.0, max=40.0, soft_max=20.0, precision=2, **_HERTZ,
     )
     root_damping: FloatProperty(
         name="Root Damping",

@@ -11,7 +11,7 @@ from ..sim.errors import InvalidSetting, StuntDoubleError
 from ..sim.schedule import Impulse, StrengthSchedule, control_frames
 from . import action_io, animated, bake, control_rig, controller_layers, held_pose, next_motion, pending, rig
 
-VERSION = "0.1.0"
+from .version import VERSION  # noqa: E402 (read once from the manifest)
 
 
 @dataclass(frozen=True)

@@ -7,14 +7,16 @@ Esc / right-click cancels with the scene untouched. In background mode, or when
 All the work is in ``addon.runner``; this module only schedules and reports.
 """
 
+import logging
 import time
-import traceback
 
 import bpy
 from bpy.props import IntProperty
 
 from ..addon import runner
 from ..sim.errors import StuntDoubleError
+
+log = logging.getLogger(__package__)
 
 # Work per timer tick: steps run in small chunks until the slice is used up.
 _SLICE_SECONDS = 0.03
@@ -225,7 +227,7 @@ onto a "Stunt Double" NLA track (the capture itself is never edited; Esc cancels
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
         except Exception as ex:  # never leave the timer, progress cursor or status text behind
-            traceback.print_exc()
+            log.exception("Simulate Range failed unexpectedly")
             self._cleanup(context)
             self.report({'ERROR'}, f"Simulate Range failed unexpectedly: {ex}")
             return {'CANCELLED'}

@@ -1,8 +1,10 @@
-"""What the installed MuJoCo can do: its feature checks in one place.
+"""The installed MuJoCo: its feature checks and its warnings, in one place.
 
 Supported: mujoco-core 4.0.1 and 4.1.x (4.0.0 is not).
 """
 from __future__ import annotations
+
+import logging
 
 import mujoco
 
@@ -10,3 +12,24 @@ import mujoco
 # Without it, two geoms of equal priority average their softness, and a higher ``priority`` takes
 # softness and friction outright (see world.add_colliders and world.pair_props_with_floor).
 GEOM_SOLMIX = hasattr(mujoco.MjsGeom, "solmix")
+
+# MuJoCo's warnings (mju_warning: unstable simulation, buffer overflows, ...) go to this logger instead
+# of stdout and a MUJOCO_LOG.TXT in the working folder, once the add-on routes them (register()).
+log = logging.getLogger(__package__)
+
+
+def _warning(message: str) -> None:
+    log.warning("MuJoCo: %s", message)
+
+
+def route_warnings():
+    """Send MuJoCo's warnings to ``log``; returns the handler it replaced (for ``restore_warnings``)."""
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(_warning)
+    return previous
+
+
+def restore_warnings(previous) -> None:
+    """Undo ``route_warnings`` unless someone else has taken MuJoCo's warnings since."""
+    if mujoco.get_mju_user_warning() is _warning:
+        mujoco.set_mju_user_warning(previous)
