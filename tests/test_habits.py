@@ -22,7 +22,7 @@ def manifest_version() -> str:
 def test_one_version(addon_module):
     version = manifest_version()
     assert importlib.import_module(addon_module + ".addon.version").VERSION == version
-    assert importlib.import_module(addon_module + ".addon.figure").VERSION == version   # the bake record's
+    assert importlib.import_module(addon_module + ".addon.runner").VERSION == version   # the bake record's
     # The two literals that cannot read the manifest: bl_info (Blender parses it without running the
     # package) and pyproject.toml.
     tree = ast.parse((REPO / "__init__.py").read_text(encoding="utf-8"))
