@@ -12,6 +12,7 @@ NUMPY := 1.26.4
 MUJOCO := 4.1.0
 MUJOCO_OLD := 4.0.1
 DIST_OLD := dist-mj401
+RUFF := 0.17.7
 PY42 := $(VENV)/bpy42/bin/python
 PY50 := $(VENV)/bpy50/bin/python
 BVH ?=
@@ -21,7 +22,7 @@ PYTEST_ARGS ?= -q
 SOURCES := $(shell find __init__.py blender_manifest.toml README.md addon operators panels sim -type f \
              \( -name '*.py' -o -name '*.toml' -o -name '*.md' \) 2>/dev/null)
 
-.PHONY: all venv extension test test-42 test-50 test-50-old test-gui demo bench clean help
+.PHONY: all venv extension lint test test-42 test-50 test-50-old test-gui demo bench clean help
 
 all: test
 
@@ -31,6 +32,7 @@ help:
 	@echo "make test       build the extension and run the suite on bpy $(BPY_42) and $(BPY_50) with mujoco-core $(MUJOCO),"
 	@echo "                and on bpy $(BPY_50) with mujoco-core $(MUJOCO_OLD)"
 	@echo "make extension  build and validate dist/stunt_double-*.zip"
+	@echo "make lint       ruff $(RUFF) on the shipped code (rules in pyproject.toml)"
 	@echo "make test-gui   real-window tests: Debian's Blender 3.4 under Xvfb, screenshots in out/gui/"
 	@echo "make bench      print speed ratios on mujoco-core $(MUJOCO) and $(MUJOCO_OLD) side by side"
 
@@ -56,6 +58,15 @@ $(VENV)/batch/.ready:
 	touch $@
 
 test-42 test-50: $(VENV)/batch/.ready
+
+$(VENV)/lint/.ready:
+	$(PYTHON) -m venv $(VENV)/lint
+	$(VENV)/lint/bin/python -m pip install --quiet --disable-pip-version-check "ruff==$(RUFF)"
+	touch $@
+
+# The shipped code only (what the zips hold); the rule set is [tool.ruff.lint] in pyproject.toml.
+lint: $(VENV)/lint/.ready
+	$(VENV)/lint/bin/ruff check __init__.py addon operators panels sim
 
 dist/.built: $(VENV)/bpy50/.ready $(SOURCES)
 	$(PY50) tools/build_extension.py --blender-python $(PY50) --output-dir dist

@@ -15,23 +15,23 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass
-from typing import Iterator, List, Optional, Tuple
+from collections.abc import Iterator
 
 import bpy
 import numpy as np
 
 __all__ = [
     "Channel",
-    "new_baked_action",
-    "action_slot_for",
-    "iter_fcurves",
-    "evaluated_fcurves",
     "action_fingerprint",
+    "action_slot_for",
     "add_strip",
-    "push_active_action_down",
-    "restore_active_action",
     "ensure_pose",
+    "evaluated_fcurves",
+    "iter_fcurves",
+    "new_baked_action",
+    "push_active_action_down",
     "replace_channels",
+    "restore_active_action",
 ]
 
 
@@ -120,7 +120,7 @@ def _ensure_slot(action: bpy.types.Action, obj: bpy.types.ID):
 
 def _iter_fcurves_with_slot(
     action: bpy.types.Action,
-) -> Iterator[Tuple[str, bpy.types.FCurve]]:
+) -> Iterator[tuple[str, bpy.types.FCurve]]:
     """Yield ``(slot identifier or '', fcurve)`` for every F-curve."""
     if _is_slotted(action):
         for layer in action.layers:
@@ -134,12 +134,12 @@ def _iter_fcurves_with_slot(
             yield "", fc
 
 
-def iter_fcurves(action: bpy.types.Action) -> List[bpy.types.FCurve]:
+def iter_fcurves(action: bpy.types.Action) -> list[bpy.types.FCurve]:
     """All F-curves of ``action``, across every layer/strip/channelbag."""
     return [fc for _, fc in _iter_fcurves_with_slot(action)]
 
 
-def evaluated_fcurves(action: bpy.types.Action, slot) -> Optional[List[bpy.types.FCurve]]:
+def evaluated_fcurves(action: bpy.types.Action, slot) -> list[bpy.types.FCurve] | None:
     """The F-curves Blender evaluates for ``slot`` of ``action`` (every one on legacy Blender).
 
     None where more than one plain keyframe layer/strip would take part
@@ -185,7 +185,7 @@ def new_baked_action(
     obj: bpy.types.ID,
     name: str,
     frames: np.ndarray,
-    channels: List[Channel],
+    channels: list[Channel],
 ) -> bpy.types.Action:
     """Create a new action holding ``channels`` sampled at ``frames``.
 
@@ -203,7 +203,7 @@ def new_baked_action(
     return action
 
 
-def _write_channels(fcurves, groups, frames: np.ndarray, channels: List[Channel]) -> None:
+def _write_channels(fcurves, groups, frames: np.ndarray, channels: list[Channel]) -> None:
     n = len(frames)
     interp = np.full(n, _linear_enum_value(), dtype=np.int32)
     co_ui = "co_ui" in bpy.types.Keyframe.bl_rna.properties  # Blender 2.90+
@@ -240,7 +240,7 @@ def replace_channels(
     action: bpy.types.Action,
     obj: bpy.types.ID,
     frames: np.ndarray,
-    channels: List[Channel],
+    channels: list[Channel],
 ) -> None:
     """Swap the F-curves of ``channels``' data paths (every index) in ``obj``'s slot for baked ones."""
     fcurves, groups = _fcurve_container(action, obj)
@@ -348,7 +348,7 @@ def fit_strip(strip: bpy.types.NlaStrip, lo: float, hi: float) -> None:
 
 def push_active_action_down(
     obj: bpy.types.ID, track_name: str
-) -> Optional[bpy.types.NlaTrack]:
+) -> bpy.types.NlaTrack | None:
     """Move ``obj``'s active action onto a new NLA track; return the track.
 
     The track is added above existing tracks (the only place the API can

@@ -16,10 +16,10 @@ from .properties import known_unit
 ROLES = (
     ('NONE', "None", "Not part of the simulation"),
     ('STATIC', "Static", "Fixed geometry: walls, ledges, terrain"),
-    ('DYNAMIC', "Dynamic", "A rigid body with mass and friction; its simulated motion is baked onto the object's "
-                           "own \"Stunt Double\" NLA track"),
-    ('KINEMATIC', "Kinematic", "Follows its Blender animation (a car, a swinging bar) and pushes figures and "
-                               "props out of the way"),
+    ('DYNAMIC', "Dynamic", ("A rigid body with mass and friction; its simulated motion is baked onto the object's "
+                            "own \"Stunt Double\" NLA track")),
+    ('KINEMATIC', "Kinematic", ("Follows its Blender animation (a car, a swinging bar) and pushes figures and "
+                                "props out of the way")),
 )
 SHAPES = (
     ('AUTO', "Auto", "A box fitted to the mesh's bounding box"),
@@ -27,12 +27,12 @@ SHAPES = (
     ('SPHERE', "Sphere", "A sphere around the bounding box's centre, radius its largest half extent"),
     ('CAPSULE', "Capsule", "A capsule along the object's local Z, radius the larger of the X/Y half extents"),
     ('HULL', "Convex Hull", "The convex hull of the evaluated mesh's vertices"),
-    ('TERRAIN', "Terrain", "Static only: the mesh surface itself, concave allowed (each face becomes a thin "
-                           "convex slab under it), for uneven ground, pits and ramps"),
+    ('TERRAIN', "Terrain", ("Static only: the mesh surface itself, concave allowed (each face becomes a thin "
+                            "convex slab under it), for uneven ground, pits and ramps")),
 )
 GROUNDS = (
-    ('CAPTURE', "Capture Floor", "A ground plane where the first figure's capture stands (its lowest foot "
-                                 "point over the range)"),
+    ('CAPTURE', "Capture Floor", ("A ground plane where the first figure's capture stands (its lowest foot "
+                                  "point over the range)")),
     ('ZERO', "Z = 0", "A ground plane at world Z = 0: use it when a figure starts on a raised platform"),
     ('NONE', "None", "No ground plane: only Static colliders hold the figures up"),
 )

@@ -129,7 +129,7 @@ def preview_frames(frame_start: int, frame_end: int, count: int) -> list[int]:
     if count == 1 or frame_end <= frame_start:
         return [int(frame_start)]
     frames = np.round(np.linspace(frame_start, frame_end, count)).astype(int)
-    return sorted(set(int(f) for f in frames))
+    return sorted({int(f) for f in frames})
 
 
 def baked_range(obj) -> tuple[int, int]:

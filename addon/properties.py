@@ -5,8 +5,8 @@ control step (``runner.strength_schedule``). The gain mode, the settling
 times, the recover window and the bone assignments are read once per run, so
 they offer no keyframes; the older settings keep Blender's default (animatable,
 the value at the run's start is used). The result fields are written by
-``runner.SimulationJob.finish`` and are not animatable. Hard limits match ``sim.settings.SimSettings`` so the UI can never
-produce a value the core rejects; soft limits keep the sliders in a useful span.
+``runner.SimulationJob.finish`` and are not animatable. Hard limits match ``sim.settings.SimSettings`` so the
+UI can never produce a value the core rejects; soft limits keep the sliders in a useful span.
 
 (No ``from __future__ import annotations`` here: older Blenders need the
 property annotations as objects, not strings.)

@@ -201,8 +201,8 @@ class SimulationJob:
         self.timings["measure"] = time.perf_counter() - t
         t = time.perf_counter()
         handoff = next_bake(self.scene, obj, self.rig, run, self.plan, self.settings)
-        action, summary = bake_character(obj, self.rig, self.sim, run, self.settings, self.started,
-                                         plan=self.plan, handoff=handoff)
+        _, summary = bake_character(obj, self.rig, self.sim, run, self.settings, self.started,
+                                    plan=self.plan, handoff=handoff)
         self.timings["bake"] = time.perf_counter() - t
         return summary
 

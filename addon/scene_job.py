@@ -37,7 +37,7 @@ from .rotations import EULER_ORDERS, euler_compatible, matrix_to_euler, quat_com
 PROP_GROUP = "Object Transforms"
 START_OVERLAP = 0.02  # m: a figure this deep inside a collider at the first frame is a set-up mistake
 FLOOR_SNAP = 0.05  # m: a capture floor this close to z = 0 is Blender's ground; the colliders move with it
-last_job: "SceneJob | None" = None  # the most recent finished scene run, for tests and tools
+last_job: SceneJob | None = None  # the most recent finished scene run, for tests and tools
 
 
 def scene_armatures(scene, active) -> list:

@@ -59,7 +59,8 @@ class STUNT_DOUBLE_OT_layer_move(bpy.types.Operator):
     bl_label = "Move Controller Layer"
     bl_options = {'REGISTER', 'UNDO'}
 
-    direction: EnumProperty(name="Direction", items=(('UP', "Up", "Towards the top"), ('DOWN', "Down", "Towards the bottom")),
+    direction: EnumProperty(name="Direction",
+                            items=(('UP', "Up", "Towards the top"), ('DOWN', "Down", "Towards the bottom")),
                             default='UP', options={'SKIP_SAVE'})
 
     @classmethod

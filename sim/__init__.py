@@ -5,6 +5,6 @@ from .settings import SimSettings
 from .skeleton import Skeleton
 
 __all__ = [
-    "InvalidRange", "InvalidReference", "InvalidSetting", "InvalidSkeleton", "SimulationCancelled",
-    "SimulationDiverged", "StuntDoubleError", "SimSettings", "Skeleton",
+    "InvalidRange", "InvalidReference", "InvalidSetting", "InvalidSkeleton", "SimSettings",
+    "SimulationCancelled", "SimulationDiverged", "Skeleton", "StuntDoubleError",
 ]

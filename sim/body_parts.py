@@ -226,7 +226,8 @@ def _fill_from_topology(segments: list, sides: list, parents: np.ndarray,
     m = len(chain)
     for k, bone in enumerate(chain):
         if segments[bone] is None:
-            segments[bone] = "head" if k == m - 1 else "neck" if k == m - 2 and m >= 4 else "chest" if k == m - 3 else "spine"
+            segments[bone] = ("head" if k == m - 1 else "neck" if k == m - 2 and m >= 4
+                              else "chest" if k == m - 3 else "spine")
     for bone in chain:
         for c in children[bone]:
             if c in chain:

@@ -1,7 +1,7 @@
 """Domain errors. Each message says what was wrong and what would be valid."""
 from __future__ import annotations
 
-from typing import Iterable
+from collections.abc import Iterable
 
 
 class StuntDoubleError(Exception):
@@ -24,12 +24,12 @@ class InvalidSetting(StuntDoubleError):
     """A setting has a value outside its valid set or range."""
 
     @classmethod
-    def choice(cls, name: str, value: object, valid: Iterable[str]) -> "InvalidSetting":
+    def choice(cls, name: str, value: object, valid: Iterable[str]) -> InvalidSetting:
         names = ", ".join(repr(v) for v in valid)
         return cls(f"{name}={value!r} is not valid; choose one of {names}")
 
     @classmethod
-    def bounds(cls, name: str, value: float, low: float, high: float) -> "InvalidSetting":
+    def bounds(cls, name: str, value: float, low: float, high: float) -> InvalidSetting:
         return cls(f"{name}={value!r} is out of range; it must lie in [{low}, {high}]")
 
 

@@ -351,7 +351,7 @@ def _mean_quats(q: np.ndarray) -> np.ndarray:
     return quat.normalize(aligned.mean(axis=0))
 
 
-def joint_qpos_from_rest_relative(h: "Humanoid", q_rest_relative: np.ndarray) -> np.ndarray:
+def joint_qpos_from_rest_relative(h: Humanoid, q_rest_relative: np.ndarray) -> np.ndarray:
     """Ball-joint quaternions from rotations relative to the rest pose."""
     return quat.mul(quat.conj(h.joint_zero), q_rest_relative)
 
@@ -510,7 +510,7 @@ def _distribute_mass(parts: list[BonePart], geoms: list[list[_Shape]], body_mass
             fractions[target] += fractions[pool]
         fractions[pool] = 0.0
     mass = np.zeros(len(parts))
-    for (pool, side), bones in pools.items():
+    for (pool, _side), bones in pools.items():
         share = fractions[pool] if pool != "other" else fractions["other"] * len(bones)
         vols = np.array([sum(s.volume for s in geoms[b]) for b in bones])
         mass[bones] = share * vols / vols.sum()

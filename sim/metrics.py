@@ -29,7 +29,8 @@ class TrackingReport:
         text = (f"tracking error mean {self.mean_error * 1000:.1f} mm, max {self.max_error * 1000:.1f} mm; "
                 f"deepest foot {self.foot_penetration * 1000:.1f} mm below the floor")
         if len(self.glitch_frames):
-            shown = ", ".join(f"{f:g}" for f in self.glitch_frames[:5]) + (" ..." if len(self.glitch_frames) > 5 else "")
+            shown = (", ".join(f"{f:g}" for f in self.glitch_frames[:5])
+                     + (" ..." if len(self.glitch_frames) > 5 else ""))
             text += (f"; the capture jumps implausibly at frame(s) {shown} (away from them: max "
                      f"{self.max_error_clean * 1000:.1f} mm, deepest foot {self.foot_penetration_clean * 1000:.1f} mm)")
         return text

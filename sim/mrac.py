@@ -107,7 +107,8 @@ class AdaptiveServo:
         self.load = np.zeros((len(self.nominal), dofs))
         self.limits = np.asarray(limits, dtype=float)
         self._low, self._high = INERTIA_BOUNDS[0] * self.nominal, INERTIA_BOUNDS[1] * self.nominal
-        # gamma = ADAPT_RATE I0 / (w^2 e_ref^2): at an error of REFERENCE_ERROR the estimate moves ADAPT_RATE*w relative.
+        # gamma = ADAPT_RATE I0 / (w^2 e_ref^2): at an error of REFERENCE_ERROR the estimate moves
+        # ADAPT_RATE*w relative.
         self._gain = (ADAPT_RATE / REFERENCE_ERROR ** 2) * self.nominal
         self._load_cap = 0.5 * self.limits[:, None]
         self._inv_ref2 = 1.0 / REFERENCE_ERROR ** 2

@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
-    "mul", "conj", "normalize", "from_matrix", "to_matrix", "log", "exp",
-    "slerp", "rotate", "canonical", "angle_between", "continuous",
+    "angle_between", "canonical", "conj", "continuous", "exp", "from_matrix", "log", "mul", "normalize",
+    "rotate", "slerp", "to_matrix",
 ]
 
 

@@ -51,13 +51,13 @@ class Reference:
     def qvel(self, k: int) -> np.ndarray:
         return np.concatenate([self.root_linvel[k], self.root_angvel[k], self.joint_angvel[k].ravel()])
 
-    def with_joint_zero(self, zero: np.ndarray) -> "Reference":
+    def with_joint_zero(self, zero: np.ndarray) -> Reference:
         """The same motion with joint rotations measured from ``zero`` instead of the rest pose."""
         return replace(self, joint_quats=quat.mul(quat.conj(zero)[None], self.joint_quats))
 
     @classmethod
     def from_samples(cls, skeleton: Skeleton, frames: np.ndarray, fps: float, world_rot: np.ndarray,
-                     world_heads: np.ndarray, frame_start: float, frame_end: float, dt: float = 0.01) -> "Reference":
+                     world_heads: np.ndarray, frame_start: float, frame_end: float, dt: float = 0.01) -> Reference:
         """From captured bone frames sampled at scene frames ``frames``.
 
         The samples may extend one frame past each end of the range, which

@@ -33,7 +33,7 @@ class StrengthSchedule:
 
     @classmethod
     def constant(cls, steps: int, joint: float = 1.0, root: float = 1.0,
-                 parts: tuple[float, ...] = (1.0,) * len(GROUPS)) -> "StrengthSchedule":
+                 parts: tuple[float, ...] = (1.0,) * len(GROUPS)) -> StrengthSchedule:
         return cls(np.full(steps + 1, float(joint)), np.full(steps + 1, float(root)),
                    np.tile(np.asarray(parts, dtype=float), (steps + 1, 1)))
 
@@ -52,7 +52,7 @@ class StrengthSchedule:
             if not np.all(np.isfinite(self.joints)) or np.any(np.asarray(self.joints) < 0):
                 raise InvalidSetting("strength schedule 'joints' must be finite and >= 0")
 
-    def scaled(self, joints: np.ndarray | None = None, root: np.ndarray | None = None) -> "StrengthSchedule":
+    def scaled(self, joints: np.ndarray | None = None, root: np.ndarray | None = None) -> StrengthSchedule:
         """The same schedule with per-joint (K+1, joints) and root (K+1,) multipliers folded in."""
         if joints is not None:
             joints = np.asarray(joints, dtype=float) if self.joints is None else self.joints * joints

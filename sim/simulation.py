@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from collections.abc import Callable
 
 import mujoco
 import numpy as np
@@ -167,7 +167,8 @@ class Gains:
         self.omega_all = np.concatenate([self.omega, self.root_omega])
         self.torque_limit = humanoid.torque_limits
         self.torque_limit2 = self.torque_limit ** 2
-        self.root_limits = np.array([ROOT_FORCE_G * 9.81 * humanoid.total_mass, ROOT_TORQUE * humanoid.total_mass / 70.0])
+        self.root_limits = np.array([ROOT_FORCE_G * 9.81 * humanoid.total_mass,
+                                     ROOT_TORQUE * humanoid.total_mass / 70.0])
         self.feedforward = bool(settings.feedforward)
         self.use_root = bool(settings.use_root_actuator)
         # Limp is limp, but tissue damps a joint: a ragdoll neither rattles nor whips a hand round at
@@ -268,7 +269,7 @@ class Simulation:
         self._mj_dirty = True
         self._clamped_last = False
         self._hit_bodies: list[int] = []
-        own_bodies = set(int(b) for b in humanoid.body_ids)
+        own_bodies = {int(b) for b in humanoid.body_ids}
         self._own_geom = np.array([int(b) in own_bodies for b in self.model.geom_bodyid], dtype=bool)
         self._floor_geom = np.zeros(self.model.ngeom, dtype=bool)
         if humanoid.floor_geom >= 0:
@@ -492,7 +493,7 @@ class Simulation:
     def _recover_phase(self, k: float) -> float:
         """0 before the recover window, rising to 1 at the range's last step."""
         K = self.ref.steps
-        if k < self.recover_start or K <= self.recover_start:
+        if k < self.recover_start or self.recover_start >= K:
             return 0.0
         return min(1.0, (k - self.recover_start) / (K - self.recover_start))
 
@@ -569,7 +570,7 @@ class Simulation:
         err = self._joint_error(q_m)
         w_now = self._joint_qvel()
         inertia = self.servo.inertia[:nj] if g.adaptive else g.inertia
-        (kp, kp_dof, kv_track_dof, kv_dof), (s_joint, s_dof, may_adapt) = self._joint_gains(k, phase, omega, inertia)
+        (kp, kp_dof, kv_track_dof, kv_dof), (_, s_dof, may_adapt) = self._joint_gains(k, phase, omega, inertia)
         # tau = kp err + kv (w_m - w) + ff, with -kv w left to MuJoCo's implicit joint damping; the
         # passive floor of the damping pulls towards rest, not towards the model.
         ff = kv_track_dof * w_m
@@ -1437,7 +1438,7 @@ class IntervalTargets:
         self.joint_angvel_flat = self.joint_angvel.reshape(len(self.joint_angvel), -1)
 
     @classmethod
-    def from_reference(cls, ref: Reference, h: Humanoid) -> "IntervalTargets":
+    def from_reference(cls, ref: Reference, h: Humanoid) -> IntervalTargets:
         K = max(ref.steps, 1)
         lo, hi = np.arange(K), np.minimum(np.arange(K) + 1, ref.steps)
         qvel = np.zeros((ref.steps + 1, h.model.nv))

@@ -74,7 +74,7 @@ class Skeleton:
                 "Give them length in Edit Mode or untick Deform on them"
             )
 
-    def subset(self, keep: list[int]) -> "Skeleton":
+    def subset(self, keep: list[int]) -> Skeleton:
         """Bones ``keep`` (sorted), re-parented to their nearest kept ancestor."""
         keep = sorted(keep)
         remap = {old: new for new, old in enumerate(keep)}

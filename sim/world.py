@@ -62,7 +62,8 @@ class Collider:
         if self.shape == "HULL":
             if self.vertices is None or len(self.vertices) < 4:
                 raise InvalidSetting(f"'{self.name}' needs at least 4 vertices for a convex hull")
-        elif not all(np.isfinite(self.size)) or min(self.size[: {"BOX": 3, "SPHERE": 1, "CAPSULE": 2}[self.shape]]) <= 0:
+        elif (not all(np.isfinite(self.size))
+              or min(self.size[: {"BOX": 3, "SPHERE": 1, "CAPSULE": 2}[self.shape]]) <= 0):
             raise InvalidSetting(f"'{self.name}' has a degenerate {self.shape.lower()} size {tuple(self.size)}")
         if self.role == "DYNAMIC" and not self.mass > 0:
             raise InvalidSetting(f"dynamic '{self.name}' needs a positive mass, got {self.mass}")
