@@ -57,7 +57,7 @@ $(VENV)/batch/.ready:
 	$(PYTHON) -m venv $(VENV)/batch && $(VENV)/batch/bin/python -m pip install --quiet --disable-pip-version-check "dask[distributed]==$(DASK)"
 	touch $@
 
-test-42 test-50: $(VENV)/batch/.ready
+test-42 test-50 test-50-old: $(VENV)/batch/.ready
 
 $(VENV)/lint/.ready:
 	$(PYTHON) -m venv $(VENV)/lint
