@@ -71,20 +71,13 @@ class Worker:
     def __init__(self, bpy, mod: str, work: Path) -> None:
         self.bpy, self.mod, self.work = bpy, mod, work
         self.runner = importlib.import_module(mod + ".addon.runner")
-        self.loaded = None
-
-    def load_clip(self, bvh: str, scale: float) -> None:
-        bpy = self.bpy
-        if self.loaded == (bvh, scale):
-            return
-        bpy.ops.wm.read_homefile(use_empty=True)
-        bpy.ops.import_anim.bvh(filepath=bvh, global_scale=scale, update_scene_fps=True, update_scene_duration=True)
-        self.loaded = (bvh, scale)
 
     def clip(self, bvh: str, scale: float, seconds: float) -> dict:
-        """One sample: a fixed-gain run, an adaptive run (baked) and a raw run of the same model."""
-        self.load_clip(bvh, scale)
-        obj = self.bpy.context.object
+        """One sample, in a fresh file: a fixed-gain run, an adaptive run (baked) and a raw run of the same model."""
+        bpy = self.bpy
+        bpy.ops.wm.read_homefile(use_empty=True)
+        bpy.ops.import_anim.bvh(filepath=bvh, global_scale=scale, update_scene_fps=True, update_scene_duration=True)
+        obj = bpy.context.object
         scene = self.bpy.context.scene
         fps = scene.render.fps / scene.render.fps_base
         lo, hi = (int(v) for v in obj.animation_data.action.frame_range)
@@ -116,22 +109,20 @@ class Worker:
         if not clip.exists():
             synth_bvh.write_bvh(synth_bvh.generate(motion="walk", duration=seconds + 0.5, fps=30, naming="mixamo"),
                                 clip)
-        if self.loaded != ("scene", seconds, boxes):
-            bpy.ops.wm.read_homefile(use_empty=True)
-            for n, x in enumerate((0.0, 1.2)):
-                bpy.ops.import_anim.bvh(filepath=str(clip), global_scale=1.0, update_scene_fps=True,
-                                        update_scene_duration=True)
-                obj = bpy.context.object
-                obj.name = f"Walker{n}"
-                obj.location.x = x
-                obj.stunt_double.enabled = True
-            side = 0.3
-            for n in range(boxes):
-                col, row = n % 5, n // 5
-                demo_scenes.add_box(f"Box{n:02d}", (side, side, side), (0.6 + (col - 2) * (side + 0.002), -2.0,
-                                                                       side / 2 + row * (side + 0.002)),
-                                    role='DYNAMIC', mass=3.0, friction=0.6)
-            self.loaded = ("scene", seconds, boxes)
+        bpy.ops.wm.read_homefile(use_empty=True)  # every sample in a fresh file
+        for n, x in enumerate((0.0, 1.2)):
+            bpy.ops.import_anim.bvh(filepath=str(clip), global_scale=1.0, update_scene_fps=True,
+                                    update_scene_duration=True)
+            obj = bpy.context.object
+            obj.name = f"Walker{n}"
+            obj.location.x = x
+            obj.stunt_double.enabled = True
+        side = 0.3
+        for n in range(boxes):
+            col, row = n % 5, n // 5
+            demo_scenes.add_box(f"Box{n:02d}", (side, side, side), (0.6 + (col - 2) * (side + 0.002), -2.0,
+                                                                   side / 2 + row * (side + 0.002)),
+                                role='DYNAMIC', mass=3.0, friction=0.6)
         first = bpy.data.objects["Walker0"]
         demo_scenes.select(first)
         scene = bpy.context.scene
