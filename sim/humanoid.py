@@ -20,6 +20,8 @@ from .body_parts import BonePart, bone_groups, recognise
 from .engine import GEOM_SOLMIX
 from .errors import InvalidSetting, InvalidSkeleton
 from .skeleton import Skeleton
+from . import world as world_mod
+from .collision import MAX_CHARACTERS, character_bits, world_bits
 from .stance import geom_bottoms, soles_along, stance_from_soles
 
 ROOT_TARGET = "stunt_double_root_target"
@@ -90,25 +92,6 @@ class CharacterModelInput:
     limb_collisions: str = "NONE"   # self-collision pairs: NONE, LEGS or LIMBS
 
 
-# Collision bits: bit 0 static world (floor, walls, kinematic movers), bit 1 dynamic props,
-# bits 2.. one per character. A character touches everything but itself.
-WORLD_BIT, PROP_BIT, FIRST_CHARACTER_BIT = 1, 2, 2
-MAX_CHARACTERS = 29
-
-
-def character_bits(index: int, count: int) -> tuple[int, int]:
-    all_chars = sum(1 << (FIRST_CHARACTER_BIT + i) for i in range(count))
-    own = 1 << (FIRST_CHARACTER_BIT + index)
-    return own, WORLD_BIT | PROP_BIT | (all_chars & ~own)
-
-
-def world_bits(count: int, dynamic: bool) -> tuple[int, int]:
-    all_chars = sum(1 << (FIRST_CHARACTER_BIT + i) for i in range(count))
-    if dynamic:
-        return PROP_BIT, WORLD_BIT | PROP_BIT | all_chars
-    return WORLD_BIT, PROP_BIT | all_chars
-
-
 def new_spec(control_dt: float, substeps: int) -> mujoco.MjSpec:
     spec = mujoco.MjSpec()
     spec.modelname = "stunt_double"
@@ -140,7 +123,6 @@ def build_scene(characters: list[CharacterModelInput], colliders=(), *, control_
     (the lowest point of its foot geometry over the clip), "ZERO" at z = 0,
     "NONE" leaves only the colliders.
     """
-    from . import world as world_mod
     if not characters:
         raise InvalidSetting("a simulation needs at least one character")
     if len(characters) > MAX_CHARACTERS:

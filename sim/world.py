@@ -16,6 +16,7 @@ import numpy as np
 
 from . import quat
 from .engine import GEOM_SOLMIX
+from .collision import world_bits
 from .errors import InvalidSetting
 
 GROUNDS = ("CAPTURE", "ZERO", "NONE")
@@ -95,7 +96,6 @@ class World:
 def add_colliders(spec: mujoco.MjSpec, colliders: list[Collider], characters: int,
                   figure_friction: float = 0.0) -> World:
     """The colliders' bodies and geoms; ``figure_friction``: the largest friction of the figures' geoms."""
-    from .humanoid import world_bits
     world = World(colliders)
     if colliders:
         spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_REFSAFE

@@ -1,0 +1,20 @@
+"""Who touches whom: MuJoCo contype/conaffinity bits for the world, the props and each figure."""
+from __future__ import annotations
+
+# Collision bits: bit 0 static world (floor, walls, kinematic movers), bit 1 dynamic props,
+# bits 2.. one per character. A character touches everything but itself.
+WORLD_BIT, PROP_BIT, FIRST_CHARACTER_BIT = 1, 2, 2
+MAX_CHARACTERS = 29
+
+
+def character_bits(index: int, count: int) -> tuple[int, int]:
+    all_chars = sum(1 << (FIRST_CHARACTER_BIT + i) for i in range(count))
+    own = 1 << (FIRST_CHARACTER_BIT + index)
+    return own, WORLD_BIT | PROP_BIT | (all_chars & ~own)
+
+
+def world_bits(count: int, dynamic: bool) -> tuple[int, int]:
+    all_chars = sum(1 << (FIRST_CHARACTER_BIT + i) for i in range(count))
+    if dynamic:
+        return PROP_BIT, WORLD_BIT | PROP_BIT | all_chars
+    return WORLD_BIT, PROP_BIT | all_chars
