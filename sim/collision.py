@@ -1,5 +1,12 @@
-"""Who touches whom: MuJoCo contype/conaffinity bits for the world, the props and each figure."""
+"""Who touches whom and whose contact wins: MuJoCo contype/conaffinity bits for the world, the props and
+each figure, and the geom priorities."""
 from __future__ import annotations
+
+# Geom priorities: in a contact the higher one's solref, solimp and friction are used outright. Without solmix
+# (MuJoCo 4.1+) static and kinematic colliders outrank the figures and props, so walls stay as stiff as the
+# step allows (4.0.1 gets that from solmix 1000 and leaves them at 0). A geom meant to win against anything,
+# colliders included, needs a priority above FIXED_PRIORITY.
+FIXED_PRIORITY = 1
 
 # Collision bits: bit 0 static world (floor, walls, kinematic movers), bit 1 dynamic props,
 # bits 2.. one per character. A character touches everything but itself.

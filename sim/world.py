@@ -15,8 +15,8 @@ import mujoco
 import numpy as np
 
 from . import quat
+from .collision import FIXED_PRIORITY, world_bits
 from .engine import GEOM_SOLMIX
-from .collision import world_bits
 from .errors import InvalidSetting
 
 GROUNDS = ("CAPTURE", "ZERO", "NONE")
@@ -29,9 +29,6 @@ KINEMATIC_MASS = 1e5  # kg: nothing a figure does slows it down
 CONTACT_SOLREF = [0.0025, 1.0]
 CONTACT_SOLIMP = [0.95, 0.99, 0.001, 0.5, 2.0]
 PROP_SOLREF = [0.005, 1.0]
-# Without solmix (MuJoCo 4.1+): static and kinematic colliders outrank figures and props, so their
-# stiffness is used as is (4.0.1: solmix 1000 against 1).
-FIXED_PRIORITY = 1
 
 
 @dataclass(frozen=True)

@@ -220,11 +220,16 @@ def test_opt_in_limb_collisions():
     assert run.report.mean_error < 0.01
 
 
-def _contacts(m, d):
-    """Each contact as (kind of geom 1, kind of geom 2) -> (solref, solimp, friction), kinds sorted."""
+def _contacts(m, d, feet=()):
+    """Each contact as (kind of geom 1, kind of geom 2) -> (solref, solimp, friction), kinds sorted.
+
+    Feet are a kind of their own: a foot may have a priority of its own for its friction and softness.
+    """
     def kind(g):
         name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
-        return name if name in ("floor", "geom_wall", "geom_crate") else "figure"
+        if name in ("floor", "geom_wall", "geom_crate"):
+            return name
+        return "foot" if g in feet else "figure"
     out = {}
     for i in range(d.ncon):
         c = d.contact[i]
@@ -235,7 +240,7 @@ def _contacts(m, d):
 
 def test_contact_softness_is_the_same_on_every_engine():
     """Walls as stiff as the step allows, props at their own softness on the floor and half way against a
-    figure, whether MuJoCo mixes by solmix (4.0.1) or by priority and explicit pairs (4.1+)."""
+    figure (feet aside), whether MuJoCo mixes by solmix (4.0.1) or by priority and explicit pairs (4.1+)."""
     from stunt_double.sim import engine, humanoid, world
     cap = clip_capture("walk", "unity", duration=1.0)
     wall = Collider("wall", "STATIC", "BOX", size=(0.1, 1.5, 1.2), position=(5.0, 0.0, 1.2), friction=0.5)
@@ -253,7 +258,8 @@ def test_contact_softness_is_the_same_on_every_engine():
     # 1. The crate sunk 5 mm into the floor and 5 mm into the wall's face (x = 4.9); the figure is away.
     d.qpos[crate_q:crate_q + 3] = [4.9 - 0.145, 0.0, floor_z + 0.145]
     mujoco.mj_forward(m, d)
-    got = _contacts(m, d)
+    feet = set(h.foot_geoms.tolist())
+    got = _contacts(m, d, feet)
     assert ("floor", "geom_crate") in got and ("geom_crate", "geom_wall") in got
     for solref, solimp, friction in got[("floor", "geom_crate")]:
         np.testing.assert_allclose(solref, crate_solref, rtol=1e-12)
@@ -265,7 +271,7 @@ def test_contact_softness_is_the_same_on_every_engine():
     # 2. The crate inside the figure's trunk, the figure inside the wall.
     d.qpos[crate_q:crate_q + 3] = d.qpos[root[:3]]
     mujoco.mj_forward(m, d)
-    got = _contacts(m, d)
+    got = _contacts(m, d, feet)
     assert ("figure", "geom_crate") in got
     for solref, _, friction in got[("figure", "geom_crate")]:
         np.testing.assert_allclose(solref[0], (humanoid.CONTACT_SOLREF[0] + crate_solref[0]) / 2, rtol=1e-12)
@@ -273,12 +279,20 @@ def test_contact_softness_is_the_same_on_every_engine():
     d.qpos[crate_q:crate_q + 3] = [0.0, 3.0, floor_z + 0.15]
     d.qpos[root[0]] += 5.0
     mujoco.mj_forward(m, d)
-    got = _contacts(m, d)
+    got = _contacts(m, d, feet)
     assert ("figure", "geom_wall") in got
     for solref, solimp, friction in got[("figure", "geom_wall")]:
         assert solref[0] == pytest.approx(world.CONTACT_SOLREF[0], rel=0.01)
         np.testing.assert_allclose(solimp, world.CONTACT_SOLIMP, rtol=0.01)
         assert friction[0] == pytest.approx(1.0)           # the larger of the figure's and the wall's
+    assert ("foot", "geom_wall") in got
+    foot = next(iter(feet))
+    wall_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "geom_wall")
+    for solref, _, _ in got[("foot", "geom_wall")]:
+        if m.geom_priority[foot] > m.geom_priority[wall_geom]:   # a foot that outranks colliders keeps its own
+            np.testing.assert_allclose(solref, m.geom_solref[foot], rtol=1e-12)
+        else:
+            assert solref[0] == pytest.approx(world.CONTACT_SOLREF[0], rel=0.01)
     print(f"mujoco {mujoco.__version__}: solmix {engine.GEOM_SOLMIX}, contact kinds {sorted(got)}")
 
 
