@@ -12,7 +12,8 @@ falls on every engine alike. Each line gives the median and the minimum over the
 - raw mj_step / first engine's: how much longer an engine takes than the first to step the same model.
 
 Times are the main thread's CPU time (``time.thread_time``): the simulation is single-threaded, and
-other processes on a shared machine then only add noise, not time.
+other processes on a shared machine then only add noise, not time. The Blender-side ratios (sampling,
+bake, build) are wall times against the loop's wall time, as the job records them.
 """
 from __future__ import annotations
 
@@ -91,8 +92,10 @@ class Worker:
             out[mode] = run_job(job)
         sim = job.sim
         summary = job.finish(obj)
+        # Blender-side costs are wall times (job.timings), so they are set against the loop's wall time.
         out.update(raw=raw_step_time(self.runner.SimulationJob(scene, obj, start, end, settings).sim),
                    sample=job.timings["sample"], bake=job.timings["bake"], build=job.timings["build"],
+                   simulate_wall=job.timings["simulate"],
                    duration=(end - start) / fps,
                    title=f"{end - start} frames at {fps:g} fps = {(end - start) / fps:.2f} s, {sim.ref.steps} "
                          f"control steps x {sim.h.substeps} substeps, {len(sim.h.skeleton)} bodies; "
@@ -232,9 +235,9 @@ def report_clip(engines: list[Engine], label: str, samples: list[list[dict]]) ->
         ("simulate / raw mj_step", adaptive, ".2f"),
         ("  fixed gains (MANUAL)", manual, ".2f"),
         ("  MRAC adds", [[a - m for a, m in zip(av, mv)] for av, mv in zip(adaptive, manual)], "+.2f"),
-        ("(sample + bake) / simulate", [[(s["sample"] + s["bake"]) / s["ADAPTIVE"] for s in mine] for mine in samples],
-         ".2f"),
-        ("build / simulate", [[s["build"] / s["ADAPTIVE"] for s in mine] for mine in samples], ".2f"),
+        ("(sample + bake) / simulate, wall", [[(s["sample"] + s["bake"]) / s["simulate_wall"] for s in mine]
+                                              for mine in samples], ".2f"),
+        ("build / simulate, wall", [[s["build"] / s["simulate_wall"] for s in mine] for mine in samples], ".2f"),
         ("real-time factor", [[s["duration"] / s["ADAPTIVE"] for s in mine] for mine in samples], ".1f"),
         *engine_rows(samples, "raw"),
     ])
