@@ -303,7 +303,7 @@ def add_strip(
 EXTEND_MARGIN = 10000  # frames a strip reaches past its keys when its F-curves extrapolate (whole frames)
 
 
-def keyed_range(action: bpy.types.Action, slot) -> Tuple[float, float]:
+def keyed_range(action: bpy.types.Action, slot) -> tuple[float, float]:
     """First and last key of the F-curves ``slot`` plays (all of them on legacy Blender), exactly."""
     fcurves = evaluated_fcurves(action, slot) if _is_slotted(action) else list(action.fcurves)
     if fcurves is None:

@@ -6,9 +6,11 @@ action above every track and would hide the bake.
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
-from . import action_io, tracks
+from . import action_io, control_rig, tracks
 from .rig import RigSamples
 from .rotations import (EULER_ORDERS, euler_compatible, matrix_to_euler, matrix_to_quat, quat_compatible,
                         quat_to_axis_angle)
@@ -257,8 +259,30 @@ def clear(obj, notes: list | None = None) -> bool:
     removed = remove_result(obj, notes)
     if removed:
         tracks.put_back_rest(obj, rest)
-        if ROOT_FORCE_PROPERTY in obj.keys():
+        if ROOT_FORCE_PROPERTY in obj:
             del obj[ROOT_FORCE_PROPERTY]
     if tracks.entry(obj, "capture") is not None or (obj.get(tracks.RECORD) is None and obj.stunt_double.moved_action):
         removed = tracks.restore_capture(obj, notes) or removed
     return removed
+
+
+def control_channels(scene, obj, samples: RigSamples, controls, frames: np.ndarray, heads: np.ndarray,
+                     rots: np.ndarray) -> list[action_io.Channel]:
+    """F-curve channels keying a control rig's controls (and its FK switches) to the simulated deform pose.
+
+    Args:
+        scene: the scene the rig plays in.
+        obj: the armature.
+        samples: its capture.
+        controls: the control_rig.ControlMap found for it.
+        frames: the bake's frames.
+        heads: (F, n, 3) simulated bone heads.
+        rots: (F, n, 3, 3) simulated bone frames.
+    Returns:
+        The channels, in each control's own rotation mode.
+    """
+    bones, rot, loc = control_rig.control_basis(scene, obj, samples, controls, frames, heads, rots)
+    out = channels_for(replace(samples, sim_bones=bones), frames, rot, loc)
+    for b, p, value in controls.switches:
+        out.append(action_io.Channel(f'pose.bones["{escape(b)}"]["{p}"]', 0, b, np.full(len(frames), value)))
+    return out

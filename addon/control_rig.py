@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..sim.errors import InvalidSkeleton
+from . import tracks
 
 # Constraint kinds that set a bone's transform from elsewhere.
 DRIVING = {"COPY_TRANSFORMS", "COPY_ROTATION", "CHILD_OF", "ARMATURE", "TRANSFORM", "ACTION", "IK", "SPLINE_IK",
@@ -95,8 +96,7 @@ def control_basis(scene, obj, samples, controls: ControlMap, frames: np.ndarray,
     n, F = len(controls.pairs), len(frames)
     rot = np.empty((n, F, 3, 3))
     loc = np.zeros((F, 3))
-    from . import bake
-    previous = bake.find_track(obj)  # an earlier result must not play under the new one's solve
+    previous = tracks.find_track(obj)  # an earlier result must not play under the new one's solve
     was_muted = previous.mute if previous is not None else None
     try:
         if previous is not None:
@@ -141,18 +141,6 @@ def control_basis(scene, obj, samples, controls: ControlMap, frames: np.ndarray,
             previous.mute = was_muted
         scene.frame_set(current[0], subframe=current[1])
     return np.array([index[c] for c, _ in controls.pairs]), rot, loc
-
-
-def channels(scene, obj, samples, controls: ControlMap, frames: np.ndarray, heads: np.ndarray, rots: np.ndarray):
-    """F-curve channels keying the controls (and the FK switches) to the simulated deform pose."""
-    from dataclasses import replace
-
-    from . import action_io, bake
-    bones, rot, loc = control_basis(scene, obj, samples, controls, frames, heads, rots)
-    out = bake.channels_for(replace(samples, sim_bones=bones), frames, rot, loc)
-    for b, p, value in controls.switches:
-        out.append(action_io.Channel(f'pose.bones["{bake.escape(b)}"]["{p}"]', 0, b, np.full(len(frames), value)))
-    return out
 
 
 PLAYBACK_TOLERANCE = 0.03  # m, mean over the simulated joints

@@ -18,7 +18,7 @@ from ..sim.layers import ControllerLayer, MixedTargets, joint_mask_from_groups
 from ..sim.reference import Reference
 from ..sim.schedule import control_frames
 from ..sim.settings import SimSettings
-from . import action_io, animated, rig
+from . import action_io, animated, capture, rig
 
 STAND_IN_SUFFIX = ".stunt_double_sampler"
 
@@ -198,8 +198,7 @@ def sample_motion(scene, obj, base: rig.RigSamples, action, offset: float, speed
     if held is not None:
         first, last = (held, held + 1) if held < a_hi else (held - 1, held)
     if action is None:
-        from .runner import _sample_without_previous_bake
-        samples = _sample_without_previous_bake(scene, obj, first, last)
+        samples = capture.sample_without_bake(scene, obj, first, last, in_place_loops=False)
     else:
         with stand_in(scene, obj, action) as tmp:
             samples = rig.sample_rig(scene, tmp, first, last)

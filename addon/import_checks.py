@@ -11,9 +11,9 @@ from ..sim.anthropometry import HEAD_TOP
 from ..sim.body_parts import recognise
 
 
-def notes(scene, obj, samples) -> tuple[str, ...]:
+def notes(scene, obj, samples, animation_end: float | None) -> tuple[str, ...]:
     out = []
-    lo, hi = _animation_range(obj)
+    hi = animation_end
     if hi is not None and samples.frame_end == scene.frame_end and hi > samples.frame_end + 1:
         out.append(f"the scene range ends at frame {scene.frame_end} and cuts the animation, which runs to frame "
                    f"{hi:g}: set the scene's End (or a custom Stunt Double range) to simulate the rest (the BVH "
@@ -26,9 +26,3 @@ def notes(scene, obj, samples) -> tuple[str, ...]:
     return tuple(out)
 
 
-def _animation_range(obj):
-    from .rig import animation_range
-    try:
-        return animation_range(obj)
-    except Exception:  # no animation: the range check refuses elsewhere with its own message
-        return None, None

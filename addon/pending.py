@@ -49,7 +49,8 @@ def edits(snap: list) -> list:
         obj = bpy.data.objects.get(name)
         if obj is None:
             continue
-        own_changed = {c: v for c, v in own.items() if not np.array_equal(np.array(getattr(obj, c), dtype=np.float32), v)}
+        own_changed = {c: v for c, v in own.items()
+                       if not np.array_equal(np.array(getattr(obj, c), dtype=np.float32), v)}
         bone_changed = {}
         if bones is not None and obj.pose is not None and len(obj.pose.bones) * 3 == len(bones["location"]):
             n = len(obj.pose.bones)

@@ -517,7 +517,6 @@ def render_contact_sheet(scene, obj, filepath: str, frames: int = 8, resolution:
         lo, hi = float(np.min(all_fig @ right)), float(np.max(all_fig @ right))
         if prop_pts:
             corners = np.array(prop_pts).reshape(-1, 8, 3)
-            centres = corners.mean(axis=1)
             near = (np.max(corners @ right, axis=1) > lo) & (np.min(corners @ right, axis=1) < hi)
             if near.any():
                 fig_depth = float(np.median(all_fig @ back))

@@ -171,16 +171,20 @@ def sample_rig(scene, obj, frame_start: int, frame_end: int, method: str = "auto
         world_heads=world_heads, frame_start=int(frame_start), frame_end=int(frame_end), scale=scale,
         sampler=sampler, controls=control_rig.find(obj, sub_names),
     )
-    samples.notes = import_checks.notes(scene, obj, samples)
+    try:
+        _, animation_end = animation_range(obj)
+    except (InvalidReference, AttributeError):  # no animation: the range check refuses elsewhere, in its words
+        animation_end = None
+    samples.notes = import_checks.notes(scene, obj, samples, animation_end)
     if in_place_loops:
         belt = treadmill.belt_velocity(recognise(sub_names, skeleton.parents, world_heads[0]), world_heads,
                                        samples.fps)
         if belt is not None:
             samples.treadmill = belt
             samples.world_heads = treadmill.shift(world_heads, frames, frame_start, samples.fps, belt)
-            samples.notes += (f"the feet cycle while the root stays put (an in-place loop): simulated on a floor "
-                              f"moving at {np.linalg.norm(belt):.2f} m/s under the figure, so its feet grip; the "
-                              "result stays in place",)
+            samples.notes += ((f"the feet cycle while the root stays put (an in-place loop): simulated on a floor "
+                               f"moving at {np.linalg.norm(belt):.2f} m/s under the figure, so its feet grip; the "
+                               "result stays in place"),)
     return samples
 
 

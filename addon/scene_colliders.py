@@ -126,7 +126,8 @@ def fit_object(obj, depsgraph, path_frames: np.ndarray | None = None,
         in_range = poses[np.asarray(path_frames) <= (range_end if range_end is not None else np.inf)]
         if np.ptp(in_range, axis=0).max() < 1e-6:
             raise InvalidSetting(f"kinematic collider '{name}' does not move over frames {int(path_frames[0])}-"
-                                 f"{int(range_end if range_end is not None else path_frames[-1])}: animate it (keyframe its location or rotation) or make "
+                                 f"{int(range_end if range_end is not None else path_frames[-1])}: animate it "
+                                 "(keyframe its location or rotation) or make "
                                  "it Static")
         kw = {"path_frames": np.asarray(path_frames, dtype=float), "path": poses}
     collider = Collider(name=name, role=role, shape=shape, size=size, position=tuple(float(v) for v in pos),

@@ -31,7 +31,7 @@ import numpy as np
 from ..sim import SimSettings, pipeline, quat
 from ..sim.errors import InvalidSetting, StuntDoubleError
 from ..sim.schedule import Impulse
-from . import action_io, bake, controller_layers, runner, scene_colliders, tracks
+from . import action_io, bake, controller_layers, figure, scene_colliders, tracks
 from .rotations import EULER_ORDERS, euler_compatible, matrix_to_euler, quat_compatible, quat_to_axis_angle
 
 PROP_GROUP = "Object Transforms"
@@ -71,19 +71,19 @@ class SceneJob:
         self.objects = scene_armatures(scene, obj)
         self.names = [o.name for o in self.objects]
         for o in self.objects[1:]:
-            runner.check_can_play(o)
+            figure.check_can_play(o)
             if o.mode == 'EDIT':
                 raise StuntDoubleError(f"'{o.name}' is in Edit Mode: switch it to Object or Pose Mode first")
             ad = o.animation_data
             if ad is not None and ad.use_tweak_mode:
                 raise StuntDoubleError(f"the NLA of '{o.name}' is in tweak mode: exit it first")
-        self.settings = [settings] + [runner.settings_from_props(o.stunt_double) for o in self.objects[1:]]
+        self.settings = [settings] + [figure.settings_from_props(o.stunt_double) for o in self.objects[1:]]
         self.rigs, self.plans, inputs = [], [], []
         for i, (o, s) in enumerate(zip(self.objects, self.settings)):
-            samples = runner._sample_without_previous_bake(scene, o, frame_start, frame_end)
-            events = (tuple(impulses) if i == 0 else ()) + runner.impulse_events(scene, o, frame_start, frame_end)
-            runner.check_impulse_bones(o, samples, events)
-            schedule = runner.strength_schedule(o, frame_start, frame_end, samples.fps, s)
+            samples = figure._sample_without_previous_bake(scene, o, frame_start, frame_end)
+            events = (tuple(impulses) if i == 0 else ()) + figure.impulse_events(scene, o, frame_start, frame_end)
+            figure.check_impulse_bones(o, samples, events)
+            schedule = figure.strength_schedule(o, frame_start, frame_end, samples.fps, s)
             self.rigs.append(samples)
             plan = controller_layers.plan(scene, o, samples, s)
             self.plans.append(plan)
@@ -291,7 +291,7 @@ class SceneJob:
             out.append(PropBake(f.name, frames, _object_channels(obj, world)))
         return out
 
-    def finish(self, obj) -> runner.RunSummary:
+    def finish(self, obj) -> figure.RunSummary:
         global last_job
         while self.step(1000):
             pass
@@ -307,7 +307,7 @@ class SceneJob:
         runs = [pipeline.finish(c, settle=False) for c in self.sim.characters]
         self.timings["measure"] = time.perf_counter() - t
         t = time.perf_counter()
-        channels = [runner.character_channels(r, run) for r, run in zip(self.rigs, runs)]
+        channels = [figure.character_channels(r, run) for r, run in zip(self.rigs, runs)]
         props = self.prop_bakes()
         run_id = uuid.uuid4().hex
         dynamic = [p.obj_name for p in props]
@@ -317,17 +317,17 @@ class SceneJob:
                 "static_penetration_max_mm": float(self.penetration.max() * 1000),
                 "first_contact_frames": {n: self.frame_of(k) for n, k in self.first_contact.items()},
                 "impact_scale_contacts": 1}
-        handoffs = [runner.next_bake(self.scene, o, r, run, plan, s)
+        handoffs = [figure.next_bake(self.scene, o, r, run, plan, s)
                     for o, r, run, plan, s in zip(objects, self.rigs, runs, self.plans, self.settings)]
         # Everything is computed: from here on only writes, so a failure above changed nothing.
         summaries, notes = [], []
         for o, r, sim, run, s, ch, plan, handoff in zip(objects, self.rigs, self.sim.characters, runs, self.settings,
                                                        channels, self.plans, handoffs):
-            _, summary = runner.bake_character(o, r, sim, run, s, self.started, meta, channels=ch, plan=plan,
+            _, summary = figure.bake_character(o, r, sim, run, s, self.started, meta, channels=ch, plan=plan,
                                                handoff=handoff, notes=notes)
             summaries.append(summary)
         for p in props:
-            write_prop_bake(self.scene.objects[p.obj_name], p, dict(meta, version=runner.VERSION,
+            write_prop_bake(self.scene.objects[p.obj_name], p, dict(meta, version=figure.VERSION,
                                                                     frame_start=self.frame_start,
                                                                     frame_end=self.frame_end), notes)
         self.timings["bake"] = time.perf_counter() - t
@@ -341,7 +341,7 @@ class SceneJob:
                 + (f", {len(dynamic)} dynamic baked" if dynamic else "")
                 + (f", deepest static contact {self.penetration.max() * 1000:.1f} mm" if self.static_geom.any() else "")
                 + "".join(f". Note: {n}" for n in notes))
-        return runner.RunSummary(first.object_name, first.frame_start, first.frame_end, first.mean_error_mm,
+        return figure.RunSummary(first.object_name, first.frame_start, first.frame_end, first.mean_error_mm,
                                  first.max_error_mm, first.foot_penetration_mm, time.perf_counter() - self.started,
                                  first.action_name, text)
 
@@ -395,7 +395,7 @@ def write_prop_bake(obj, p: PropBake, metadata: dict, notes: list | None = None)
     bake.remove_result(obj, notes)
     action = action_io.new_baked_action(obj, f"{obj.name}_StuntDouble", p.frames, p.channels)
     action["stunt_double"] = metadata
-    _, track, strip = bake.install_result(obj, action, p.frames[0], notes)
+    _, _, strip = bake.install_result(obj, action, p.frames[0], notes)
     strip.blend_type = "REPLACE"
     strip.use_auto_blend = False
     strip.extrapolation = "HOLD"  # before: the start pose; after: where it came to rest

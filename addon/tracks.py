@@ -240,7 +240,7 @@ def object_rest(obj) -> dict:
 def recorded_rest(obj):
     e = entry(obj, "result")
     rest = e.get("rest") if e is not None else None
-    return {c: list(rest[c]) for c in rest.keys()} if rest is not None else None
+    return {c: list(rest[c]) for c in rest} if rest is not None else None
 
 
 def put_back_rest(obj, rest) -> None:

@@ -57,7 +57,8 @@ class SimSettings:
         "root_stiffness": (0.0, 40.0), "root_damping": (0.0, 10.0), "joint_strength": (0.0, 10.0),
         "friction": (0.0, 5.0), "control_rate": (10.0, 1000.0), "substeps": (1, 50),
         "blend_in": (0.0, 10000.0), "blend_out": (0.0, 10000.0), "settling_time": (0.02, 5.0),
-        "root_settling_time": (0.02, 5.0), "root_strength": (0.0, 10.0), "recover_frames": (0.0, 10000.0), "impact_scale": (0.0, 100.0),
+        "root_settling_time": (0.02, 5.0), "root_strength": (0.0, 10.0), "recover_frames": (0.0, 10000.0),
+        "impact_scale": (0.0, 100.0),
         "release_force": (0.0, 100.0), "release_distance": (0.01, 100.0), "release_tilt": (1.0, 180.0),
         "settle_time": (0.0, 60.0),
     }

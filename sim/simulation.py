@@ -38,7 +38,7 @@ from . import mrac, quat
 from .anthropometry import ROOT_FORCE_G, ROOT_TORQUE
 from .body_parts import GROUPS
 from .errors import InvalidSetting, SimulationCancelled, SimulationDiverged
-from .humanoid import Humanoid, geom_bottoms, geom_bottoms_along, trajectory_qpos
+from .humanoid import Humanoid, geom_bottoms, trajectory_qpos
 from .reference import Reference
 from .release import REACQUIRE_DRIFT, REACQUIRE_FACTOR, REACQUIRE_HEIGHT, REACQUIRE_TILT, ReleaseThresholds, RootRelease
 from .schedule import Impulse, StrengthSchedule
@@ -664,7 +664,7 @@ class Simulation:
             # a hand gone soft under a hard hit would be flung off its arm).
             for body, magnitude in self._impulse_blows.get(k - IMPULSE_STEPS, ()):
                 self._give(np.where(self._carries[body], 1.0, NEIGHBOUR_GIVE) * (1.0 - YIELD_LIMB), magnitude)
-            for body, magnitude in self._impulse_blows.get(k, ()):
+            for _, magnitude in self._impulse_blows.get(k, ()):
                 if self.release.thresholds.automatic and magnitude > self.release.thresholds.impact_force:
                     # How hard, as the speed it gives the whole body against IMPULSE_DV_SCALE.
                     impulse = magnitude * IMPULSE_STEPS * self.ref.dt
@@ -1092,7 +1092,7 @@ class Simulation:
         """Arms out while a released figure tips or drops; back in once it is down or re-acquired."""
         if not self._brace_arms:
             return
-        off, tilt, height = self._root_offsets(k)
+        _, tilt, height = self._root_offsets(k)
         falling = self.release.released and (tilt > BRACE_TILT or height < -BRACE_DROP) and \
             self._root_qpos[2] > 0.25 * self.h.figure_height + self.h.floor_height
         rate = BRACE_RATE * self.ref.dt

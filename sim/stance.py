@@ -156,7 +156,7 @@ def _shares(stance: np.ndarray, xy: np.ndarray, com: np.ndarray, sides: np.ndarr
                                    where=n[:, None] > 0)
     # Weight moves over a short time, not in one step: heel strike is a ramp, not a jolt.
     width = max(1, int(round(SHARE_SMOOTHING / dt)))
-    if width > 1 and K > width:
+    if width > 1 and width < K:
         kernel = np.ones(width) / width
         padded = np.pad(share, ((width // 2, width - 1 - width // 2), (0, 0)), mode="edge")
         smooth = np.stack([np.convolve(padded[:, i], kernel, mode="valid") for i in range(F)], axis=1)
