@@ -25,3 +25,6 @@ def world_bits(count: int, dynamic: bool) -> tuple[int, int]:
     if dynamic:
         return PROP_BIT, WORLD_BIT | PROP_BIT | all_chars
     return WORLD_BIT, PROP_BIT | all_chars
+# A foot outranks the colliders too: its contacts take its own friction (which follows the capture's grip)
+# and its stiffer softness, whatever it stands on.
+FOOT_PRIORITY = FIXED_PRIORITY + 1

@@ -21,7 +21,7 @@ from .engine import GEOM_SOLMIX
 from .errors import InvalidSetting, InvalidSkeleton
 from .skeleton import Skeleton
 from . import world as world_mod
-from .collision import MAX_CHARACTERS, character_bits, world_bits
+from .collision import FOOT_PRIORITY, MAX_CHARACTERS, character_bits, world_bits
 from .stance import geom_bottoms, soles_along, stance_from_soles
 
 ROOT_TARGET = "stunt_double_root_target"
@@ -29,7 +29,6 @@ FLOOR = "floor"
 FLOOR_BODY = "floor_body"
 FOOT_SOLREF = [0.005, 1.0]
 FOOT_SOLIMP = [0.95, 0.99, 0.001, 0.5, 2.0]
-FOOT_PRIORITY = 1  # contacts of a foot take its friction, not the floor's or a prop's
 CONTACT_SOLREF = [0.01, 1.0]  # stiffer than MuJoCo's 0.02 s so landings sink millimetres, not centimetres
 
 

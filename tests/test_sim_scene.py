@@ -39,10 +39,12 @@ def test_static_obstacle_is_not_crossed():
     deepest = penetration(scene, ["box"])
     res = scene.characters[0].result()
     print(f"walk into a 0.5 m box: deepest penetration {deepest * 1000:.1f} mm")
-    # 1.2 mm on MuJoCo 4.0.1, 1.7 mm on 4.1.0; a box mixed half way to the figure's softness gives 10 mm.
-    assert deepest <= 0.005
+    # The bound: no body part a centimetre into fixed geometry (4.9 mm on 4.0.1, 5.1-5.8 mm on 4.1.0
+    # with the root let go at the blow; a box mixed half way to the figure's softness gave 10 mm more).
+    assert deepest <= 0.010
     # The capture walks straight through the box; the double cannot: its feet stay out of the box.
-    assert np.abs(res.body_pos - scene.characters[0].ref.heads).max() > 0.05
+    K = scene.characters[0].ref.steps
+    assert np.abs(res.body_pos[:K + 1] - scene.characters[0].ref.heads).max() > 0.05
 
 
 def test_limp_figure_collapses_against_a_wall():

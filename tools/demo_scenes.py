@@ -310,6 +310,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {built.armature.name}: tracking error mean {props.last_mean_error:.1f} mm, max "
               f"{props.last_max_error:.1f} mm, {props.last_seconds:.2f} s; NLA tracks: "
               + ", ".join(t.name for t in built.armature.animation_data.nla_tracks))
+        _sheet(built, out)
         bpy.ops.wm.save_as_mainfile(filepath=str(out))
         print(f"saved {out}")
         return 0
@@ -328,9 +329,19 @@ def main(argv: list[str] | None = None) -> int:
         scene.frame_set(built.end)
         tilt = math.degrees(obj.matrix_world.to_quaternion().rotation_difference(q0).angle)
         print(f"  '{name}': baked on '{track.name}', turned {tilt:.0f} deg by frame {built.end}")
+    _sheet(built, out)
     bpy.ops.wm.save_as_mainfile(filepath=str(out))
     print(f"saved {out}")
     return 0
+
+
+def _sheet(built: Built, out: Path) -> None:
+    """The contact sheet of the bake beside the .blend: out/<scene>_sheet.png."""
+    bpy = _bpy()
+    path = out.with_name(out.stem + "_sheet.png")
+    select(built.armature)
+    bpy.ops.stunt_double.render_preview(filepath=str(path), frames=8)
+    print(f"contact sheet {path}")
 
 
 if __name__ == "__main__":
