@@ -82,7 +82,7 @@ def test_the_walk_sees_the_imports():
     assert {"addon.runner", "addon.scene_job", "sim.humanoid", "sim.world", "operators.simulate"} <= set(graph)
     assert "addon.scene_job" in graph["addon.runner"]          # from . import ..., scene_job
     assert "sim.pipeline" in graph["addon.runner"]             # from ..sim import SimSettings, pipeline
-    assert "addon.rig" in graph["addon.tracks"]
+    assert "addon.rig" in graph["addon.capture"]             # from . import rig, tracks
     assert "sim.world" in graph["sim.humanoid"]
     assert "addon.cli" in graph[""]                            # a lazy import inside register()
 
