@@ -73,3 +73,10 @@ def _fingerprint(action) -> str:
         if name.endswith("stunt_double.addon.action_io"):
             return mod.action_fingerprint(action)
     raise RuntimeError("the add-on's action_io module is not loaded")
+
+
+def simulate_built(built) -> None:
+    """Simulate Range on a ``demo_scenes`` scene's armature over its range, through the operator."""
+    import demo_scenes  # tools/ (on the path from conftest); only the scene tests need it
+    demo_scenes.select(built.armature)
+    assert bpy.ops.stunt_double.simulate_range(frame_start=built.start, frame_end=built.end) == {'FINISHED'}

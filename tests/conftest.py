@@ -101,3 +101,9 @@ def pytest_unconfigure(config):
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(config.stash.get(_EXIT_STATUS, 0))
+
+
+@pytest.fixture
+def scene_job(addon_module):
+    """The installed add-on's scene job module (its ``last_job`` is the last scene run)."""
+    return importlib.import_module(addon_module + ".addon.scene_job")

@@ -11,18 +11,10 @@ import math
 import bpy
 import demo_scenes
 import numpy as np
-import pytest
-from blend_helpers import bone_heads
+from blend_helpers import bone_heads, simulate_built
 
 
-@pytest.fixture
-def scene_job(addon_module):
-    return importlib.import_module(addon_module + ".addon.scene_job")
-
-
-def simulate(built) -> None:
-    demo_scenes.select(built.armature)
-    assert bpy.ops.stunt_double.simulate_range(frame_start=built.start, frame_end=built.end) == {'FINISHED'}
+simulate = simulate_built
 
 
 def bone_track(obj, bone: str, frames) -> np.ndarray:

@@ -15,19 +15,12 @@ import demo_scenes
 import numpy as np
 import playback_checks as pc
 import pytest
-from blend_helpers import bone_heads, clip_range, import_bvh
+from blend_helpers import bone_heads, clip_range, import_bvh, simulate_built
 
 G = 9.81
 
 
-@pytest.fixture
-def scene_job(addon_module):
-    return importlib.import_module(addon_module + ".addon.scene_job")
-
-
-def simulate(built) -> None:
-    demo_scenes.select(built.armature)
-    assert bpy.ops.stunt_double.simulate_range(frame_start=built.start, frame_end=built.end) == {'FINISHED'}
+simulate = simulate_built
 
 
 def meta_of(obj) -> dict:
