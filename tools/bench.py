@@ -7,6 +7,8 @@ falls on every engine alike. Each line gives the median and the minimum over the
 
 - simulate / raw mj_step: the controlled simulation against plain mj_step calls on the same model for
   the same number of steps; MRAC adds: the adaptive run's ratio less the fixed-gain run's;
+- simulate / replayed mj_step: the same against mj_step from each state the run recorded (the same
+  motion with its own contacts: a double whose feet carry it has contacts a held pose does not);
 - (sampling + bake) / simulate: Blender-side cost against the physics;
 - real-time factor: simulated seconds per second;
 - raw mj_step / first engine's: how much longer an engine takes than the first to step the same model.
@@ -55,6 +57,27 @@ def raw_step_time(sim) -> float:
     return time.thread_time() - t
 
 
+def replay_step_time(sim) -> float:
+    """Plain mj_step from every recorded state of a finished run: the same motion, the same contacts.
+
+    A double standing on its feet has contacts a held, hovering pose does not; stepping the run's own
+    states (and its floor's height) gives the physics' cost of that very motion, without the controller.
+    """
+    import mujoco
+    model, data = sim.model, sim.data
+    q, v = sim.qpos, sim.qvel
+    floor = getattr(sim, "_floor_path", None)
+    mocap = sim.h.floor_mocap
+    t = time.thread_time()
+    for k in range(sim.ref.steps):
+        data.qpos[:] = q[k]
+        data.qvel[:] = v[k]
+        if floor is not None and mocap >= 0:
+            data.mocap_pos[mocap, 2] = floor[k]
+        mujoco.mj_step(model, data, sim.h.substeps)
+    return time.thread_time() - t
+
+
 def run_job(job) -> float:
     """CPU seconds of the job's stepping loop."""
     t = time.thread_time()
@@ -91,9 +114,10 @@ class Worker:
             job = self.runner.SimulationJob(scene, obj, start, end, settings)
             out[mode] = run_job(job)
         sim = job.sim
+        replay = replay_step_time(sim)
         summary = job.finish(obj)
         # Blender-side costs are wall times (job.timings), so they are set against the loop's wall time.
-        out.update(raw=raw_step_time(self.runner.SimulationJob(scene, obj, start, end, settings).sim),
+        out.update(raw=raw_step_time(self.runner.SimulationJob(scene, obj, start, end, settings).sim), replay=replay,
                    sample=job.timings["sample"], bake=job.timings["bake"], build=job.timings["build"],
                    simulate_wall=job.timings["simulate"],
                    duration=(end - start) / fps,
@@ -233,6 +257,7 @@ def report_clip(engines: list[Engine], label: str, samples: list[list[dict]]) ->
     manual = [[s["MANUAL"] / s["raw"] for s in mine] for mine in samples]
     table(engines, [
         ("simulate / raw mj_step", adaptive, ".2f"),
+        ("simulate / replayed mj_step", [[s["ADAPTIVE"] / s["replay"] for s in mine] for mine in samples], ".2f"),
         ("  fixed gains (MANUAL)", manual, ".2f"),
         ("  MRAC adds", [[a - m for a, m in zip(av, mv)] for av, mv in zip(adaptive, manual)], "+.2f"),
         ("(sample + bake) / simulate, wall", [[(s["sample"] + s["bake"]) / s["simulate_wall"] for s in mine]
