@@ -59,9 +59,7 @@ def test_bake_tracks_capture(empty_file, shared_data, addon, clip):
           f"({meta['foot_penetration_mm']:.1f} mm incl. glitches)")
     assert len(names) >= 20
     assert err.mean() <= 0.010
-    # CMU 01_14 (climb, jump down, dangle, push off) leaves its swing leg up to ~7 cm behind after the
-    # jump-down now that its feet meet the floor (3.3 cm while the root carried the body); see README.
-    assert clean.max() <= (0.075 if "01_14" in clip else 0.060)
+    assert clean.max() <= 0.060
     # The feet stand on the floor and carry the body (issue 10): a landing presses a sole a little into it.
     assert meta["foot_penetration_clean_mm"] <= 20.0
     # Unperturbed, the root never lets go, and the bake blends back into the capture.
