@@ -307,3 +307,35 @@ def test_the_floor_carries_the_weight(empty_file, shared_data, addon, clip):
     assert root_up <= 0.30
     assert np.percentile(np.abs(lowest[standing]), 90) <= 0.01
     assert not meta["releases"]
+
+
+# -- a forward fall ---------------------------------------------------------------------------------------
+@pytest.mark.parametrize("magnitude", [200.0, 300.0])
+def test_a_forward_fall_lands_on_the_hands_first(empty_file, shared_data, addon, magnitude):
+    """Pushed hard from behind the walker goes down forward, and its hands reach the ground before its head
+    or its chest (the arms brace the fall)."""
+    obj = import_bvh(shared_data / "bvh" / "bandai_namco_dataset1" / "dataset-1_walk_normal_001.bvh")
+    start, _ = clip_range(obj)
+    end = start + 90
+    props = obj.stunt_double
+    props.recover_frames, props.blend_out = 0.0, 0.0
+    item = props.impulses.add()
+    # The walk heads along -Y: the push is along it, at the chest.
+    item.frame, item.bone, item.direction, item.magnitude = start + 30, "Chest", (0.0, -1.0, 0.0), magnitude
+    assert bpy.ops.stunt_double.simulate_range(frame_start=start, frame_end=end) == {'FINISHED'}
+    frames = pc.result_frames(obj, after=10)
+    track = pc.sample(bpy.context.scene, frames, [obj]).armatures[obj.name]
+
+    def first_down(part: str) -> float:
+        i = track.index(pc.find_bone(track.bone_names, part))
+        lowest = np.minimum(track.heads[:, i, 2], track.ends[:, i, 2]) - track.radii[i]
+        down = np.flatnonzero(lowest < 0.03)
+        return float(frames[down[0]]) if len(down) else math.inf
+    hands = min(first_down("hand_l"), first_down("hand_r"))
+    head, chest = first_down("head"), first_down("chest")
+    pelvis = track.position("pelvis")
+    print(f"forward fall, {magnitude:g} N*s: a hand reaches the ground at frame {hands:g}, the head at {head:g}, "
+          f"the chest at {chest:g}; the pelvis ends at {pelvis[-1, 2]:.2f} m, {pelvis[0, 1] - pelvis[-1, 1]:.2f} m "
+          f"along the walk")
+    assert pelvis[-1, 2] < 0.45  # down
+    assert hands < head and hands < chest
