@@ -22,7 +22,7 @@ from .errors import InvalidSetting, InvalidSkeleton
 from .skeleton import Skeleton
 from . import world as world_mod
 from .collision import FOOT_PRIORITY, MAX_CHARACTERS, character_bits, world_bits
-from .stance import geom_bottoms, soles_along, stance_from_soles
+from .stance import CaptureStance, geom_bottoms, soles_along, stance_from_soles
 
 ROOT_TARGET = "stunt_double_root_target"
 FLOOR = "floor"
@@ -58,6 +58,7 @@ class Humanoid:
     control_dt: float
     stats: dict = field(default_factory=dict)
     floor_mocap: int = -1         # the floor's mocap body when it follows the capture's stance height
+    stance: CaptureStance | None = None  # where the captured feet stand, per control step
 
     @property
     def total_mass(self) -> float:
@@ -151,13 +152,16 @@ def build_scene(characters: list[CharacterModelInput], colliders=(), *, control_
         else:
             world_mod.pair_props_with_floor(spec, list(colliders), FLOOR, characters[0].friction)
     model = spec.compile()
+    # The capture's stance, once per figure: the floor stands where the first one's feet do, and each run
+    # carries its figure's weight on its feet by it.
+    stances = [_capture_stance(model, p, control_dt) for p in pending]
     floor_z = 0.0
     if ground == "CAPTURE":
-        floor_z = _floor_height(model, pending[0], control_dt)
+        floor_z = _floor_height(model, pending[0], stances[0])
         head = characters[0].skeleton.heads[0]
         floor.pos = [float(head[0]), float(head[1]), floor_z]
         model = spec.compile()
-    humanoids = [_resolve(model, spec, p, floor_z, substeps, control_dt) for p in pending]
+    humanoids = [_resolve(model, spec, p, floor_z, substeps, control_dt, st) for p, st in zip(pending, stances)]
     world.resolve(model)
     return humanoids, world
 
@@ -296,7 +300,7 @@ def _add_limb_pairs(spec: mujoco.MjSpec, skeleton: Skeleton, parts: list[BonePar
 
 
 def _resolve(model: mujoco.MjModel, spec: mujoco.MjSpec, p: _Pending, floor_z: float, substeps: int,
-             control_dt: float) -> Humanoid:
+             control_dt: float, stance: CaptureStance) -> Humanoid:
     def oid(kind, name):
         i = mujoco.mj_name2id(model, kind, name)
         if i < 0:
@@ -322,7 +326,7 @@ def _resolve(model: mujoco.MjModel, spec: mujoco.MjSpec, p: _Pending, floor_z: f
         masses=np.array([model.body_mass[b] for b in body_ids]), torque_limits=p.torque_limits,
         foot_geoms=np.array([oid(mujoco.mjtObj.mjOBJ_GEOM, g) for g in p.foot_geoms], dtype=int),
         floor_geom=floor, floor_height=floor_z, figure_height=p.height, substeps=substeps, control_dt=control_dt,
-        floor_mocap=int(model.body_mocapid[floor_body]) if floor_body >= 0 else -1,
+        floor_mocap=int(model.body_mocapid[floor_body]) if floor_body >= 0 else -1, stance=stance,
     )
 
 
@@ -498,26 +502,39 @@ def _distribute_mass(parts: list[BonePart], geoms: list[list[_Shape]], body_mass
     return mass / mass.sum() * body_mass
 
 
-def _floor_height(model: mujoco.MjModel, p: _Pending, control_dt: float) -> float:
-    """Where a figure's captured feet stand: the median stance sole over its motion.
-
-    A floor at the lowest point the feet ever reach leaves the stance feet hovering above it (the
-    capture's floor is never perfectly flat), and then the root force carries the whole body.
-    """
+def _capture_stance(model: mujoco.MjModel, p: _Pending, control_dt: float) -> CaptureStance:
+    """Where a figure's captured feet stand at every control step (see stance.py), for the floor and the run."""
     names = p.inp.skeleton.names
     root = model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, p.prefix + "root")]
     qadr = np.array([model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, _body_name(p.prefix + nm))]
                      for nm in names[1:]], dtype=int)
     bodies = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, _body_name(p.prefix + nm)) for nm in names])
-    geoms = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in p.foot_geoms]
-    if not geoms:
-        geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] in set(bodies.tolist())]
-        rows = trajectory_qpos(model, root + np.arange(7), qadr[:, None] + np.arange(4),
-                               p.inp.root_qpos, p.joint_quats)
-        return float(geom_bottoms_along(model, rows, geoms).min())
+    feet = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in p.foot_geoms], dtype=int)
     rows = trajectory_qpos(model, root + np.arange(7), qadr[:, None] + np.arange(4), p.inp.root_qpos, p.joint_quats)
-    sole, xy, com = soles_along(model, rows, geoms, bodies)
-    return stance_from_soles(sole, xy, com, control_dt).floor_height
+    sole, xy, com = soles_along(model, rows, feet, bodies)
+    bone_of_body = {int(b): i for i, b in enumerate(bodies)}
+    sides = np.array([1 if p.parts[bone_of_body[int(model.geom_bodyid[g])]].side == "R" else 0 for g in feet],
+                     dtype=int)
+    return stance_from_soles(sole, xy, com, control_dt, sides)
+
+
+def _floor_height(model: mujoco.MjModel, p: _Pending, stance: CaptureStance) -> float:
+    """Where a figure's captured feet stand: the median stance sole over its motion.
+
+    A floor at the lowest point the feet ever reach leaves the stance feet hovering above it (the
+    capture's floor is never perfectly flat), and then the root force carries the whole body. A figure
+    without recognised feet stands on the lowest point of any of its geometry.
+    """
+    if len(p.foot_geoms):
+        return stance.floor_height
+    names = p.inp.skeleton.names
+    root = model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, p.prefix + "root")]
+    qadr = np.array([model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, _body_name(p.prefix + nm))]
+                     for nm in names[1:]], dtype=int)
+    bodies = {mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, _body_name(p.prefix + nm)) for nm in names}
+    geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] in bodies]
+    rows = trajectory_qpos(model, root + np.arange(7), qadr[:, None] + np.arange(4), p.inp.root_qpos, p.joint_quats)
+    return float(geom_bottoms_along(model, rows, geoms).min())
 
 
 def trajectory_qpos(model: mujoco.MjModel, root_qpos: np.ndarray, joint_qpos: np.ndarray,

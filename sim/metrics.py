@@ -58,9 +58,8 @@ def tracking_report(humanoid: Humanoid, reference: Reference, result: SimResult,
     hi = max(K - int(np.ceil(skip_end_frames * steps_per_frame)), lo)
     window = per_step_bone[lo: hi + 1]
     frames = reference.frame_of_step(np.arange(lo, hi + 1))
-    near = np.zeros(len(frames), dtype=bool)
-    for f in reference.glitch_frames:
-        near |= np.abs(frames - f) <= GLITCH_MARGIN * reference.fps
+    near_all = reference.near_glitches(GLITCH_MARGIN, np.arange(K + 1))
+    near = near_all[lo: hi + 1]
     masked = window.copy()
     masked[near] = 0.0
     for f, bone in reference.small_glitches:
@@ -73,10 +72,6 @@ def tracking_report(humanoid: Humanoid, reference: Reference, result: SimResult,
         sink = floor - geom_bottoms_along(humanoid.model, result.qpos[: K + 1],
                                                           humanoid.foot_geoms).min(axis=1)
     sink = np.maximum(sink, 0.0)
-    all_frames = reference.frame_of_step(np.arange(K + 1))
-    near_all = np.zeros(K + 1, dtype=bool)
-    for f in reference.glitch_frames:
-        near_all |= np.abs(all_frames - f) <= GLITCH_MARGIN * reference.fps
     deepest = float(sink.max())
     deepest_clean = float(sink[~near_all].max()) if np.any(~near_all) else deepest
     return TrackingReport(

@@ -45,6 +45,21 @@ class Reference:
     def frame_of_step(self, k: int | np.ndarray) -> np.ndarray:
         return self.frame_start + np.asarray(k) * self.dt * self.fps
 
+    def near_glitches(self, seconds: float, steps: np.ndarray | None = None) -> np.ndarray:
+        """Bool per control step (all of them, or ``steps``): within ``seconds`` of a capture glitch.
+
+        Args:
+            seconds: the margin either side of each glitch frame.
+            steps: the control steps asked about; default every one, 0..K.
+        Returns:
+            One flag per step.
+        """
+        frames = self.frame_of_step(np.arange(self.steps + 1) if steps is None else np.asarray(steps))
+        near = np.zeros(frames.shape, dtype=bool)
+        for f in self.glitch_frames:
+            near |= np.abs(frames - f) <= seconds * self.fps
+        return near
+
     def qpos(self, k: int) -> np.ndarray:
         return np.concatenate([self.root_pos[k], self.root_quat[k], self.joint_quats[k].ravel()])
 

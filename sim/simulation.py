@@ -38,12 +38,11 @@ from . import mrac, quat
 from .anthropometry import ROOT_FORCE_G, ROOT_TORQUE
 from .body_parts import GROUPS
 from .errors import InvalidSetting, SimulationCancelled, SimulationDiverged
-from .humanoid import Humanoid, geom_bottoms, trajectory_qpos
+from .humanoid import Humanoid, geom_bottoms
 from .reference import Reference
 from .release import REACQUIRE_DRIFT, REACQUIRE_FACTOR, REACQUIRE_HEIGHT, REACQUIRE_TILT, ReleaseThresholds, RootRelease
 from .schedule import Impulse, StrengthSchedule
 from .settings import SimSettings
-from .stance import CaptureStance, soles_along, stance_from_soles
 
 ADAPT_EVERY = 4  # control steps per adaptation update: the estimates move far slower than 100 Hz
 # A servo cannot settle in fewer than this many control periods: a 100 Hz loop holds t_s >= 0.06 s.
@@ -298,19 +297,14 @@ class Simulation:
         self._held_at_end = None
         self.brace = 0.0               # 0..1: the arms reaching out for a fall
         # Where the capture stands, every run: the feet carry the weight, and support is watched.
-        self.stance = self._capture_stance()
+        self.stance = humanoid.stance
         self._ref_support = self.stance.stance
-        self._share = self.stance.share
-        self._share_any = self._share.any(axis=1).tolist()
-        K = reference.steps
-        step_frames = reference.frame_of_step(np.arange(K + 1))
-        near = np.zeros(K + 1, dtype=bool)
-        for f in reference.glitch_frames:
-            near |= np.abs(step_frames - f) <= GLITCH_SECONDS * reference.fps
-        self._near_glitch = near.tolist()
+        # Read one step at a time: Python lists (a numpy scalar costs more than the arithmetic).
+        self._share_list = self.stance.share.tolist()
+        self._share_any = self.stance.share.any(axis=1).tolist()
+        self._near_glitch = reference.near_glitches(GLITCH_SECONDS).tolist()
         # A floor that follows the capture's stance height: its offset from the built height per step.
         self._floor_path = None
-        K = reference.steps
         if humanoid.floor_mocap >= 0:
             width = max(1, int(round(FLOOR_SMOOTHING / reference.dt)))
             padded = np.pad(self.stance.floor, width, mode="edge")
@@ -330,18 +324,13 @@ class Simulation:
         self._foot_of_geom = np.full(self.model.ngeom, -1, dtype=np.int64)
         self._foot_of_geom[feet] = np.arange(len(feet))
         self._foot_of_list = self._foot_of_geom.tolist()
-        self._foot_contact = np.zeros(len(feet), dtype=bool)
         # Foot friction per step: the capture's grip while the root holds, plain friction once released.
-        self._grip = self.stance.grip(settings.friction) if len(feet) else None
+        self._grip_list = self.stance.grip(settings.friction).tolist() if len(feet) else None
         self._grip_feet = feet
         self._grip_now = None
-        self._stance_xy = self.stance.xy if len(feet) else None
-        # Read one step at a time: Python lists (a numpy scalar costs more than the arithmetic).
-        self._share_list = self._share.tolist()
-        self._stance_xy_list = self._stance_xy.tolist() if self._stance_xy is not None else None
-        self._push, self._no_torque = np.zeros(3), np.zeros(3)
         self._full_grip = [float(settings.friction)] * len(feet)
-        self._grip_list = self._grip.tolist() if self._grip is not None else None
+        self._stance_xy_list = self.stance.xy.tolist() if len(feet) else None
+        self._push, self._no_torque = np.zeros(3), np.zeros(3)
         self._foot_cop = np.zeros((len(feet), 3))
         self._foot_load = np.zeros(len(feet))
         self._feet_on: set = set()
@@ -647,7 +636,7 @@ class Simulation:
                 self._root_key = None
         if self._floor_path is not None:
             self._floor_z[2] = self._floor_path[min(k, len(self._floor_path) - 1)]
-        if self._grip is not None:
+        if self._grip_list is not None:
             grip = self._grip_list[min(k, len(self._grip_list) - 1)] if not self.release.released else self._full_grip
             if grip != self._grip_now:  # lists of a few floats: cheaper to compare than to write
                 m.geom_friction[self._grip_feet, 0] = grip
@@ -807,18 +796,6 @@ class Simulation:
             np.subtract(v_lin, qv[:3], de[0])
             np.subtract(w_rot, qv[3:], de[1])
 
-    def _capture_stance(self) -> CaptureStance:
-        """Where the capture's feet stand at every control step (see stance.py)."""
-        h, ref = self.h, self.ref
-        rows = trajectory_qpos(self.model, h.root_qpos, h.joint_qpos,
-                               np.concatenate([ref.root_pos, ref.root_quat], axis=1), ref.joint_quats)
-        feet = np.asarray(h.foot_geoms, dtype=int)
-        sole, xy, com = soles_along(self.model, rows, feet, h.body_ids)
-        bone_of_body = {int(b): i for i, b in enumerate(h.body_ids)}
-        sides = np.array([1 if h.parts[bone_of_body[int(self.model.geom_bodyid[g])]].side == "R" else 0
-                          for g in feet], dtype=int)
-        return stance_from_soles(sole, xy, com, ref.dt, sides)
-
     def _support_feedforward(self, k: int, mq: np.ndarray) -> None:
         """Let the standing feet carry what the root would: tau -= J_foot^T f over the feet in contact.
 
@@ -952,7 +929,6 @@ class Simulation:
         self._static_depth_now = 0.0
         ncon = d.ncon
         if not ncon:
-            self._foot_contact[:] = False
             return 0.0, 0.0
         contact = d.contact
         code = self._geom_code_list
@@ -1004,9 +980,6 @@ class Simulation:
         self._support_now = support
         self._contacts_now = count
         self._static_depth_now = static_depth
-        self._foot_contact[:] = False
-        if feet_on:
-            self._foot_contact[list(feet_on)] = True
         if blows is None:
             return 0.0, 0.0
         hardest = max(f for _, f in blows)
@@ -1042,7 +1015,7 @@ class Simulation:
                     elif off > rel.thresholds.distance or tilt > rel.thresholds.tilt:
                         rel.release(k, "pushed too far off the capture")
                 else:
-                    supported = self._foot_contact.any() and self._lowest_gap() < SUPPORT_TOLERANCE
+                    supported = bool(self._feet_on) and self._lowest_gap() < SUPPORT_TOLERANCE
                     # Near the path, and no longer carried away from it: a shove plays out before the hand
                     # takes hold again.
                     drift = self._root_qvel[:2] - self.targets.root_vel_world[min(k_ref, self.ref.steps), :2]
@@ -1317,7 +1290,7 @@ class Simulation:
         """
         if self.k < self.ref.steps or self.settled_steps or not self.held:
             return 0
-        return _settle([self], lambda: self._at_rest(), self.settle_limit, None)
+        return _settle([self], self._at_rest, self.settle_limit, None)
 
     def _at_rest(self) -> bool:
         q = self._d_qvel

@@ -218,14 +218,6 @@ class Movers:
             data.qvel[v:v + 3] = lin[k]
             data.qvel[v + 3:v + 6] = ang[k]
 
-    def hold(self, data: mujoco.MjData, k: int) -> None:
-        """Kinematic movers parked where their path is at step k, still (past the range)."""
-        for name, (pos, rot, _, _) in self.paths.items():
-            q, v = self.world.qpos_adr[name], self.world.dof_adr[name]
-            data.qpos[q:q + 3] = pos[k]
-            data.qpos[q + 3:q + 7] = rot[k]
-            data.qvel[v:v + 6] = 0.0
-
     def moving(self, data: mujoco.MjData, speed: float) -> bool:
         """A dynamic prop moves faster than ``speed`` (m/s, or rad/s over 10)."""
         for c in self.world.movers:
