@@ -220,14 +220,9 @@ ROOT_FORCE_PROPERTY = "stunt_double_root_force"  # keyed on the bake: 1 while th
 
 def write_bake(obj, rig: RigSamples, frames: np.ndarray, channels: list[action_io.Channel],
                blend_in: float, blend_out: float, metadata: dict, notes: list | None = None,
-               held: bool = False, chosen: bool = False):
-    """Replace any previous result with a new action on the "Stunt Double" track.
-
-    ``chosen``: the channels were picked for this rig (a control rig's FK controls and IK/FK switches) and
-    are all written; otherwise only those the capture keys are.
-    """
-    if not chosen:
-        channels = keyed_only(obj, channels)
+               held: bool = False):
+    """Replace any previous result with a new action on the "Stunt Double" track, keying ``channels``
+    as given (the caller picks them: ``keyed_only``, or a control rig's own)."""
     remove_result(obj, notes)
     action = action_io.new_baked_action(obj, f"{obj.name}_StuntDouble", frames, channels)
     action["stunt_double"] = metadata

@@ -161,6 +161,7 @@ def bake_character(obj, rig_samples, sim, run, s: SimSettings, started: float, e
         extra_meta = dict(extra_meta or {}, layers=list(plan.layer_names))
         if plan.next_motion is not None:
             extra_meta.update(next_action=plan.next_motion.action_name, next_frame=plan.next_motion.frame)
+    god = hand_of_god(run.result)
     meta = {"version": VERSION, "frame_start": rig_samples.frame_start, "frame_end": rig_samples.frame_end,
             "mean_error_mm": run.report.mean_error * 1000, "max_error_mm": run.report.max_error * 1000,
             "max_error_clean_mm": run.report.max_error_clean * 1000,
@@ -170,8 +171,7 @@ def bake_character(obj, rig_samples, sim, run, s: SimSettings, started: float, e
             "small_glitches": _by_bone(sim.ref.small_glitches, rig_samples.skeleton.names),
             "root_bone": rig_samples.skeleton.names[0], "floor_height": float(sim.h.floor_height),
             "root_height_start": run.report.root_height_start, "root_height_end": run.report.root_height_end,
-            "settings": _settings_record(s), "notes": "\n".join(rig_samples.notes), **hand_of_god(run.result),
-            **(extra_meta or {})}
+            "settings": _settings_record(s), "notes": "\n".join(rig_samples.notes), **god, **(extra_meta or {})}
     if bake.ROOT_FORCE_PROPERTY not in obj:
         obj[bake.ROOT_FORCE_PROPERTY] = 1.0
     # What the bake writes: the channels the capture keys (bake.keyed_only); any of those that nothing
@@ -182,8 +182,8 @@ def bake_character(obj, rig_samples, sim, run, s: SimSettings, started: float, e
     held_channels = held_pose.unanimated(obj, pose_channels, held_pose.animated_paths(
         obj, (bake.TRACK_NAME, next_motion.TRACK_NAME, held_pose.TRACK_NAME)))
     own_notes = []
-    action, track, strip = bake.write_bake(obj, rig_samples, frames, channels, s.blend_in, s.blend_out, meta,
-                                           own_notes, held=run.result.held, chosen=chosen)
+    action, track, strip = bake.write_bake(obj, rig_samples, frames, written, s.blend_in, s.blend_out, meta,
+                                           own_notes, held=run.result.held)
     held_pose.write(obj, held_channels, frames, track)
     try:
         import bpy
@@ -202,7 +202,7 @@ def bake_character(obj, rig_samples, sim, run, s: SimSettings, started: float, e
         mean_error_mm=run.report.mean_error * 1000, max_error_mm=run.report.max_error * 1000,
         foot_penetration_mm=run.report.foot_penetration * 1000,
         seconds=time.perf_counter() - started, action_name=action.name,
-        report=run.report.summary() + release_text(run.result) + "".join(f". Note: {n}" for n in own_notes),
+        report=run.report.summary() + release_text(run.result, god) + "".join(f". Note: {n}" for n in own_notes),
         notes=tuple(rig_samples.notes))
     props = obj.stunt_double
     props.last_mean_error = summary.mean_error_mm
@@ -226,9 +226,8 @@ def hand_of_god(result) -> dict:
             "settled_frames": float(result.settled_steps * result.dt * result.fps), "held": int(result.held)}
 
 
-def release_text(result) -> str:
-    """The release story of a run, for the last-run summary."""
-    god = hand_of_god(result)
+def release_text(result, god: dict) -> str:
+    """The release story of a run (``god``: its ``hand_of_god``), for the last-run summary."""
     if not god:
         return ""
     text = (f"; root force impulse {god['root_impulse_engaged_ns']:.0f} N*s engaged, "

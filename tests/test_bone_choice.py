@@ -45,7 +45,8 @@ def test_helpers_and_ik_targets_do_not_stop_the_run(empty_file, walk_path, addon
     assert not baked & {"IK_hand.L", "MCH-spine_helper", "Prop"}
 
 
-def test_two_skeletons_in_one_armature_are_named(empty_file, walk_path):
+def two_skeletons_in_one_armature(walk_path):
+    """Two imports of the walk joined into one armature (the second 2 m aside); the joined object."""
     first = import_bvh(walk_path, 1.0)
     second = import_bvh(walk_path, 1.0)
     second.location.x = 2.0
@@ -53,6 +54,11 @@ def test_two_skeletons_in_one_armature_are_named(empty_file, walk_path):
         o.select_set(True)
     bpy.context.view_layer.objects.active = first
     bpy.ops.object.join()
+    return first
+
+
+def test_two_skeletons_in_one_armature_are_named(empty_file, walk_path):
+    two_skeletons_in_one_armature(walk_path)
     before = census()
     with pytest.raises(RuntimeError, match="2 separate skeletons") as info:
         bpy.ops.stunt_double.simulate_range(frame_start=2, frame_end=40)
@@ -65,13 +71,7 @@ def test_two_skeletons_in_one_armature_are_named(empty_file, walk_path):
 
 def test_a_bone_collection_picks_the_body(empty_file, walk_path, addon):
     """Of two skeletons in one armature, Advanced > Body Bones (a bone collection) picks the one to simulate."""
-    first = import_bvh(walk_path, 1.0)
-    second = import_bvh(walk_path, 1.0)
-    second.location.x = 2.0
-    for o in (first, second):
-        o.select_set(True)
-    bpy.context.view_layer.objects.active = first
-    bpy.ops.object.join()
+    first = two_skeletons_in_one_armature(walk_path)
     hero = first.data.collections.new("Hero")
     for bone in first.data.bones:
         if not bone.name.endswith(".001"):
