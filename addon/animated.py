@@ -46,6 +46,11 @@ def _strip_time(strip, frame: float) -> float | None:
     return strip.action_frame_start + local
 
 
+def is_animated(obj, data_path: str, index: int = 0) -> bool:
+    """Whether an unmuted F-curve (in the active action or an NLA strip) drives ``data_path[index]``."""
+    return bool(_curves(obj, data_path, index))
+
+
 def sample(obj, data_path: str, frames: np.ndarray, default: float, index: int = 0) -> np.ndarray:
     """The property's value at every (fractional) frame."""
     curves = _curves(obj, data_path, index)

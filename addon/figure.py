@@ -13,6 +13,9 @@ from ..sim.schedule import Impulse, StrengthSchedule, control_frames
 from . import action_io, animated, bake, capture, control_rig, controller_layers, held_pose, next_motion, rig
 from .version import VERSION
 
+# Root release thresholds an animator may key through the range (read at every control step).
+RELEASE_THRESHOLDS = ("release_force", "release_distance", "release_tilt")
+
 @dataclass(frozen=True)
 class RunSummary:
     object_name: str
@@ -75,14 +78,21 @@ def _settings(props) -> SimSettings:
 
 
 def strength_schedule(obj, frame_start: int, frame_end: int, fps: float, settings: SimSettings) -> StrengthSchedule:
-    """Global, root and per-part strength at every control step, from their F-curves."""
+    """Global, root and per-part strength at every control step, from their F-curves, and the root release
+    thresholds where the animator keyed any of them."""
     frames = control_frames(frame_start, frame_end, fps, settings.control_rate)
     path = "stunt_double."
+    release = None
+    if any(animated.is_animated(obj, path + name) for name in RELEASE_THRESHOLDS):
+        # A Bezier key can overshoot the property's own limits: clip to what the settings accept.
+        release = np.stack([np.clip(animated.sample(obj, path + name, frames, getattr(settings, name)),
+                                    *SimSettings.bounds(name)) for name in RELEASE_THRESHOLDS], axis=1)
     return StrengthSchedule(
         joint=animated.sample(obj, path + "joint_strength", frames, settings.joint_strength),
         root=animated.sample(obj, path + "root_strength", frames, settings.root_strength),
         parts=np.stack([animated.sample(obj, path + "part_strength", frames, settings.part_strength[i], index=i)
                         for i in range(len(settings.part_strength))], axis=1),
+        release=release,
     )
 
 

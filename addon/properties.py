@@ -282,19 +282,19 @@ class StuntDoubleSettings(bpy.types.PropertyGroup):
     release_force: FloatProperty(
         name="Release Impact",
         description="Auto release: a blow (contact or impulse event) harder than this many body weights "
-                    "releases the root",
-        default=0.5, min=0.0, max=100.0, soft_max=5.0, precision=2, options=_STATIC,
+                    "releases the root. Key it to make the figure tougher or easier to knock over during the range",
+        default=0.5, min=0.0, max=100.0, soft_max=5.0, precision=2,
     )
     release_distance: FloatProperty(
         name="Release Distance",
-        description="Auto release: pushed this far off where the root actuator pulls it releases the root",
+        description="Auto release: pushed this far off where the root actuator pulls it releases the root "
+                    "(keyable)",
         default=0.3, min=0.01, max=100.0, soft_max=2.0, precision=2, subtype='DISTANCE', unit='LENGTH',
-        options=_STATIC,
     )
     release_tilt: FloatProperty(
         name="Release Tilt",
-        description="Auto release: tipped this many degrees off the capture's hips releases the root",
-        default=35.0, min=1.0, max=180.0, precision=1, options=_STATIC,
+        description="Auto release: tipped this many degrees off the capture's hips releases the root (keyable)",
+        default=35.0, min=1.0, max=180.0, precision=1,
     )
     settle_time: FloatProperty(
         name="Settle",

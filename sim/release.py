@@ -32,10 +32,18 @@ class ReleaseThresholds:
     impact_force: float = 350.0     # N: a blow on the body harder than this
     distance: float = 0.3           # m: the root this far off where the actuator pulls it
     tilt: float = math.radians(35)  # rad: the root turned this far off its target
+    # Where the animator keyed them: (impact_force, distance, tilt) per control step, in the same units.
+    keyed: tuple[tuple[float, float, float], ...] | None = None
 
     @property
     def automatic(self) -> bool:
         return self.mode == "AUTO"
+
+    def at(self, k: int) -> tuple[float, float, float]:
+        """(impact force N, distance m, tilt rad) at control step ``k`` (the last step's past the range)."""
+        if self.keyed is None:
+            return self.impact_force, self.distance, self.tilt
+        return self.keyed[min(k, len(self.keyed) - 1)]
 
 
 @dataclass

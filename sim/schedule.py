@@ -23,13 +23,15 @@ class StrengthSchedule:
     ``joint`` is the global strength (it also scales the root), ``root`` the
     root actuator's own, ``parts`` one column per body part in GROUPS order;
     ``joints``, if given, one column per ball joint (controller layers' gain
-    scales).
+    scales); ``release``, if given, the root release thresholds the animator
+    keyed, one row per step: blow (body weights), distance (m), tilt (degrees).
     """
 
     joint: np.ndarray
     root: np.ndarray
     parts: np.ndarray
     joints: np.ndarray | None = None
+    release: np.ndarray | None = None
 
     @classmethod
     def constant(cls, steps: int, joint: float = 1.0, root: float = 1.0,
@@ -51,6 +53,12 @@ class StrengthSchedule:
                                      f"expected ({steps + 1}, joints)")
             if not np.all(np.isfinite(self.joints)) or np.any(np.asarray(self.joints) < 0):
                 raise InvalidSetting("strength schedule 'joints' must be finite and >= 0")
+        if self.release is not None:
+            if np.shape(self.release) != (steps + 1, 3):
+                raise InvalidSetting(f"release thresholds have shape {np.shape(self.release)}, "
+                                     f"expected ({steps + 1}, 3): blow, distance and tilt per step")
+            if not np.all(np.isfinite(self.release)) or np.any(np.asarray(self.release) < 0):
+                raise InvalidSetting("release thresholds (blow, distance, tilt) must be finite and >= 0")
 
     def scaled(self, joints: np.ndarray | None = None, root: np.ndarray | None = None) -> StrengthSchedule:
         """The same schedule with per-joint (K+1, joints) and root (K+1,) multipliers folded in."""
@@ -59,7 +67,7 @@ class StrengthSchedule:
         else:
             joints = self.joints
         return StrengthSchedule(self.joint, self.root if root is None else self.root * np.asarray(root, dtype=float),
-                                self.parts, joints)
+                                self.parts, joints, self.release)
 
 
 @dataclass(frozen=True)

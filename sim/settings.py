@@ -62,6 +62,18 @@ class SimSettings:
         "release_force": (0.0, 100.0), "release_distance": (0.01, 100.0), "release_tilt": (1.0, 180.0),
         "settle_time": (0.0, 60.0),
     }
+    @classmethod
+    def bounds(cls, name: str) -> tuple[float, float]:
+        """(lowest, highest) value a numeric setting accepts.
+
+        Args:
+            name: the setting's field name, e.g. ``"release_force"``.
+
+        Returns:
+            The inclusive range its validation enforces.
+        """
+        return cls._BOUNDS[name]
+
     GAIN_MODES = ("ADAPTIVE", "MANUAL")
     END_TARGETS = ("CAPTURE", "NEXT_MOTION")
     ROOT_RELEASES = ("AUTO", "KEYED", "NEVER")

@@ -69,6 +69,7 @@ LIMP_DAMPING = 10.0  # 1/s: a limp joint keeps its tissue: kv of at least this t
 BRACE_TILT = math.radians(25.0)  # a released figure tipped this far braces for the fall
 BRACE_DROP = 0.12     # m: ... or with its root this far below the capture's
 BRACE_RATE = 6.0      # 1/s: how fast the arms go out
+HEAD_TUCK = math.radians(50.0)  # the neck and head turn this far against the fall, shared among their joints
 RETURN_SPEED = 0.5   # m/s: a re-acquired figure's way back onto the capture's path, at most this fast
 RETURN_TIME = 0.4     # s: ... and with this time constant
 FALLEN_TONE = 0.15    # joint strength of a figure lying where it was knocked down
@@ -283,10 +284,14 @@ class Simulation:
         self._fixed_list = ((self.model.geom_bodyid == 0) & ~self._own_geom & ~self._floor_geom).tolist()
         self._yield = 1.0
         weight = 9.81 * humanoid.total_mass
+        keyed = None
+        if self.schedule.release is not None:
+            keyed = tuple(zip((self.schedule.release[:, 0] * weight).tolist(), self.schedule.release[:, 1].tolist(),
+                              np.radians(self.schedule.release[:, 2]).tolist()))
         self.release = RootRelease(
             ReleaseThresholds("AUTO" if settings.root_release == "AUTO" and settings.use_root_actuator else "NEVER",
                               settings.release_force * weight, settings.release_distance,
-                              math.radians(settings.release_tilt)),
+                              math.radians(settings.release_tilt), keyed),
             reference.dt, settings.root_settling_time)
         self._knocked = False  # a knock displaced the figure: it carries on from where it landed
         self._anchor = np.zeros(3)
@@ -348,6 +353,10 @@ class Simulation:
                 children = [c for c in range(len(humanoid.parts)) if humanoid.skeleton.parents[c] == i]
                 if children:
                     self._brace_arms.append((i - 1, int(humanoid.body_ids[children[0]])))
+        # The neck and head joints turn the head away from the fall (the chin tucks in a fall backwards).
+        tuck_joints = [i - 1 for i, part in enumerate(humanoid.parts) if part.segment in ("neck", "head") and i > 0]
+        self._tuck_joints = [(j, HEAD_TUCK / len(tuck_joints)) for j in tuck_joints]
+        self._fall_direction = None
         # Per geom of this figure: a blow on a hand, forearm, foot or shin is mostly its own strike.
         distal = {i for i, part in enumerate(humanoid.parts) if part.segment in ("hand", "finger", "forearm", "foot",
                                                                                  "toe", "shin")}
@@ -654,7 +663,7 @@ class Simulation:
             for body, magnitude in self._impulse_blows.get(k - IMPULSE_STEPS, ()):
                 self._give(np.where(self._carries[body], 1.0, NEIGHBOUR_GIVE) * (1.0 - YIELD_LIMB), magnitude)
             for _, magnitude in self._impulse_blows.get(k, ()):
-                if self.release.thresholds.automatic and magnitude > self.release.thresholds.impact_force:
+                if self.release.thresholds.automatic and magnitude > self.release.thresholds.at(k)[0]:
                     # How hard, as the speed it gives the whole body against IMPULSE_DV_SCALE.
                     impulse = magnitude * IMPULSE_STEPS * self.ref.dt
                     self.release.release(k, f"an impulse of {impulse:.0f} N*s",
@@ -851,38 +860,48 @@ class Simulation:
         self._give_until = self.k + self._give_steps
 
     def _braced(self, q_m: np.ndarray) -> np.ndarray:
-        """Joint targets with the arms reaching toward the fall (and the head tucked), by ``brace``."""
-        from_now = self._brace_targets()
-        if from_now is None:
-            return q_m
-        q = q_m.reshape(-1, 4).copy()
-        for j, target in from_now:
-            q[j] = quat.slerp(q[j][None], target[None], self.brace)[0]
-        return q.ravel()
-
-    def _brace_targets(self):
-        """(joint, target) for each upper arm: pointing down toward where the body falls."""
-        d, m = self.data, self.model
+        """Joint targets with the arms reaching toward the fall and the head turned away from it, by ``brace``."""
         fall = self._root_qvel[:3].copy()
         fall[2] = 0.0
         speed = float(np.linalg.norm(fall))
-        if speed < 0.2:
-            return None
-        fall /= speed
+        if speed >= 0.2:
+            self._fall_direction = fall / speed
+        elif self._fall_direction is None:
+            return q_m
+        # A body slowing down (on the ground, or at the top of a tumble) keeps the way it was going.
+        fall = self._fall_direction
+        q = q_m.reshape(-1, 4).copy()
+        for j, target in self._brace_targets(fall):
+            q[j] = quat.slerp(q[j][None], target[None], self.brace)[0]
+        # Turning the head up and away from the fall: a rotation about (fall x up), in each joint's frame,
+        # on top of the capture's own neck and head.
+        axis = np.array([fall[1], -fall[0], 0.0])
+        turn, local = np.empty(4), np.empty(3)
+        for j, angle in self._tuck_joints:
+            mujoco.mju_rotVecQuat(local, axis, self._joint_frame_inverse(j))
+            mujoco.mju_axisAngle2Quat(turn, local, angle * self.brace)
+            mujoco.mju_mulQuat(q[j], turn, q[j].copy())
+        return q.ravel()
+
+    def _joint_frame_inverse(self, j: int) -> np.ndarray:
+        """The inverse of joint j's frame (its parent body's orientation now, times the body's zero offset)."""
+        d, m = self.data, self.model
+        body = int(self.h.body_ids[j + 1])
+        frame, conj = np.empty(4), np.empty(4)
+        mujoco.mju_mulQuat(frame, d.xquat[int(m.body_parentid[body])], m.body_quat[body])
+        mujoco.mju_negQuat(conj, frame)
+        return conj
+
+    def _brace_targets(self, fall: np.ndarray) -> list[tuple[int, np.ndarray]]:
+        """(joint, target) for each upper arm: pointing down toward where the body falls (unit, horizontal)."""
         want = fall + np.array([0.0, 0.0, -1.0])  # down and forward along the fall: the hands meet the ground
         want /= np.linalg.norm(want)
         out = []
+        local = np.empty(3)
         for j, child in self._brace_arms:
-            body = int(self.h.body_ids[j + 1])
-            parent = int(m.body_parentid[body])
             # The bone's direction in its body frame, and the wanted one in the joint's frame (parent x zero).
-            along = m.body_pos[child]
-            frame = np.empty(4)
-            mujoco.mju_mulQuat(frame, d.xquat[parent], m.body_quat[body])
-            local = np.empty(3)
-            conj = np.empty(4)
-            mujoco.mju_negQuat(conj, frame)
-            mujoco.mju_rotVecQuat(local, want, conj)
+            along = self.model.body_pos[child]
+            mujoco.mju_rotVecQuat(local, want, self._joint_frame_inverse(j))
             out.append((j, quat.from_two_vectors(along, local)))
         return out
 
@@ -1003,8 +1022,9 @@ class Simulation:
         rel = self.release
         if rel.thresholds.automatic:
             k_ref = min(self.k, self.ref.steps)
-            if blow > rel.thresholds.impact_force and k >= SETTLE_IN_STEPS:
-                rel.release(k, f"a blow of {blow:.0f} N", blow / max(rel.thresholds.impact_force, 1e-9))
+            impact_force, distance, max_tilt = rel.thresholds.at(k_ref)
+            if blow > impact_force and k >= SETTLE_IN_STEPS:
+                rel.release(k, f"a blow of {blow:.0f} N", blow / max(impact_force, 1e-9))
             if self.k % SUPPORT_EVERY == 0 and self._per_step.strong[k_ref]:
                 off, tilt, height = self._root_offsets(k_ref)
                 if not rel.released and self._near_glitch[k_ref]:
@@ -1012,7 +1032,7 @@ class Simulation:
                 elif not rel.released:
                     if self._unsupported():
                         rel.release(k, "the ground under the feet is gone")
-                    elif off > rel.thresholds.distance or tilt > rel.thresholds.tilt:
+                    elif off > distance or tilt > max_tilt:
                         rel.release(k, "pushed too far off the capture")
                 else:
                     supported = bool(self._feet_on) and self._lowest_gap() < SUPPORT_TOLERANCE
@@ -1020,7 +1040,7 @@ class Simulation:
                     # takes hold again.
                     drift = self._root_qvel[:2] - self.targets.root_vel_world[min(k_ref, self.ref.steps), :2]
                     rel.observe(k, SUPPORT_EVERY, supported, tilt < REACQUIRE_TILT,
-                                off < REACQUIRE_FACTOR * rel.thresholds.distance
+                                off < REACQUIRE_FACTOR * distance
                                 and abs(height) < REACQUIRE_HEIGHT
                                 and math.hypot(drift[0], drift[1]) < REACQUIRE_DRIFT)
             if rel.released or self.brace > 0.0:

@@ -339,3 +339,69 @@ def test_a_forward_fall_lands_on_the_hands_first(empty_file, shared_data, addon,
           f"along the walk")
     assert pelvis[-1, 2] < 0.45  # down
     assert hands < head and hands < chest
+
+
+# -- a backward fall ----------------------------------------------------------------------------------------
+@pytest.mark.parametrize("magnitude", [200.0, 300.0])
+def test_a_backward_fall_protects_the_head(empty_file, shared_data, addon, magnitude):
+    """Pushed hard from the front the walker goes down backwards with the chin tucked: the head reaches the
+    ground no earlier than the chest, and slowly (an untucked head hits first, at 2.6-3.0 m/s here)."""
+    obj = import_bvh(shared_data / "bvh" / "bandai_namco_dataset1" / "dataset-1_walk_normal_001.bvh")
+    start, _ = clip_range(obj)
+    end = start + 90
+    props = obj.stunt_double
+    props.recover_frames, props.blend_out = 0.0, 0.0
+    item = props.impulses.add()
+    # The walk heads along -Y: the push is against it, at the chest.
+    item.frame, item.bone, item.direction, item.magnitude = start + 30, "Chest", (0.0, 1.0, 0.0), magnitude
+    assert bpy.ops.stunt_double.simulate_range(frame_start=start, frame_end=end) == {'FINISHED'}
+    fps = bpy.context.scene.render.fps / bpy.context.scene.render.fps_base
+    frames = pc.result_frames(obj, after=10)
+    track = pc.sample(bpy.context.scene, frames, [obj]).armatures[obj.name]
+
+    def first_down(part: str) -> int:
+        i = track.index(pc.find_bone(track.bone_names, part))
+        lowest = np.minimum(track.heads[:, i, 2], track.ends[:, i, 2]) - track.radii[i]
+        down = np.flatnonzero(lowest < 0.03)
+        return int(down[0]) if len(down) else len(frames)
+    head, chest = first_down("head"), first_down("chest")
+    assert head < len(frames), "the walker did not go down"
+    i = track.index(pc.find_bone(track.bone_names, "head"))
+    speed = np.linalg.norm(np.gradient(track.heads[:, i], axis=0), axis=1) * fps
+    at_touch = float(speed[max(head - 1, 0)])
+    print(f"backward fall, {magnitude:g} N*s: the head reaches the ground at frame {frames[head]:g} at "
+          f"{at_touch:.2f} m/s, the chest at frame {frames[min(chest, len(frames) - 1)]:g}; the pelvis ends at "
+          f"{track.position('pelvis')[-1, 2]:.2f} m")
+    assert head >= chest
+    assert at_touch <= 2.5
+
+
+# -- keyed release thresholds -----------------------------------------------------------------------------
+@pytest.mark.parametrize("tough_at_hit", [True, False])
+def test_release_thresholds_are_read_where_they_are_keyed(empty_file, shared_data, addon, tough_at_hit):
+    """Release Impact keyed through the range: the same 150 N*s shove releases the root where the key says
+    0.5 body weights and not where it says 100, whatever the value at the current frame."""
+    obj = import_bvh(shared_data / "bvh" / "bandai_namco_dataset1" / "dataset-1_walk_normal_001.bvh")
+    start, _ = clip_range(obj)
+    end = start + 60
+    props = obj.stunt_double
+    item = props.impulses.add()
+    item.frame, item.bone, item.direction, item.magnitude = start + 30, "Chest", (1.0, 0.0, 0.0), 150.0
+    # Tough (100 body weights) from frame start+20 on, or only before it; keys hold their value (constant).
+    for value, at in ((0.5, start), (100.0, start + 20)) if tough_at_hit else ((100.0, start), (0.5, start + 20)):
+        props.release_force = value
+        props.keyframe_insert("release_force", frame=at)
+    action_io = importlib.import_module(props.__class__.__module__.rsplit(".", 1)[0] + ".action_io")
+    for fc in action_io.iter_fcurves(obj.animation_data.action):
+        if fc.data_path == "stunt_double.release_force":
+            for kp in fc.keyframe_points:
+                kp.interpolation = 'CONSTANT'
+    bpy.context.scene.frame_set(start)  # the current value is the opposite of the one at the hit
+    assert bpy.ops.stunt_double.simulate_range(frame_start=start, frame_end=end) == {'FINISHED'}
+    releases = meta_of(obj)["releases"]
+    print(f"Release Impact keyed {'100 at the hit' if tough_at_hit else '0.5 at the hit'}: releases {releases}")
+    by_impulse = [r for r in releases if "impulse" in str(r)]
+    if tough_at_hit:
+        assert not by_impulse
+    else:
+        assert by_impulse
