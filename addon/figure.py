@@ -180,6 +180,7 @@ def bake_character(obj, rig_samples, sim, run, s: SimSettings, started: float, e
             "glitch_frames": [float(f) for f in run.report.glitch_frames],
             "small_glitches": _by_bone(sim.ref.small_glitches, rig_samples.skeleton.names),
             "root_bone": rig_samples.skeleton.names[0], "floor_height": float(sim.h.floor_height),
+            "body_shapes": sim.h.body_shapes(sim.model),
             "root_height_start": run.report.root_height_start, "root_height_end": run.report.root_height_end,
             "settings": _settings_record(s), "notes": "\n".join(rig_samples.notes), **god, **(extra_meta or {})}
     if bake.ROOT_FORCE_PROPERTY not in obj:

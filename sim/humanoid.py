@@ -67,6 +67,29 @@ class Humanoid:
     def to_xml(self) -> str:
         return self.spec.to_xml()
 
+    def body_shapes(self, model: mujoco.MjModel | None = None) -> dict[str, dict[str, list]]:
+        """The collision shapes of each bone, in its body frame (the bone's head and world rotation).
+
+        Args:
+            model: a compiled model holding this figure (a scene's); the figure's own by default.
+
+        Returns:
+            Per bone name: ``kind`` (MuJoCo geom types: 2 sphere, 3 capsule, 6 box), ``size`` (3 per
+            shape: radius; radius and half-length; half-sizes), ``pos`` (3 per shape) and ``quat`` (4 per
+            shape, w first), all flat lists of floats, metres.
+        """
+        model = self.model if model is None else model
+        out = {}
+        for name, body in zip(self.skeleton.names, self.body_ids.tolist()):
+            geoms = [g for g in range(model.body_geomadr[body], model.body_geomadr[body] + model.body_geomnum[body])
+                     if model.geom_contype[g] or model.geom_conaffinity[g]]
+            if geoms:
+                out[name] = {"kind": model.geom_type[geoms].astype(int).tolist(),
+                             "size": model.geom_size[geoms].ravel().tolist(),
+                             "pos": model.geom_pos[geoms].ravel().tolist(),
+                             "quat": model.geom_quat[geoms].ravel().tolist()}
+        return out
+
 
 def figure_height(skeleton: Skeleton, world_heads: np.ndarray) -> float:
     """Largest extent of the captured pose along any world axis, over the clip.

@@ -70,6 +70,7 @@ BRACE_TILT = math.radians(25.0)  # a released figure tipped this far braces for 
 BRACE_DROP = 0.12     # m: ... or with its root this far below the capture's
 BRACE_RATE = 6.0      # 1/s: how fast the arms go out
 HEAD_TUCK = math.radians(50.0)  # the neck and head turn this far against the fall, shared among their joints
+BRACE_TURN_SPEED = 6.0  # rad/s: the fastest a bracing arm or a tucking neck turns its target (a reach, not a flail)
 RETURN_SPEED = 0.5   # m/s: a re-acquired figure's way back onto the capture's path, at most this fast
 RETURN_TIME = 0.4     # s: ... and with this time constant
 FALLEN_TONE = 0.15    # joint strength of a figure lying where it was knocked down
@@ -357,6 +358,8 @@ class Simulation:
         tuck_joints = [i - 1 for i, part in enumerate(humanoid.parts) if part.segment in ("neck", "head") and i > 0]
         self._tuck_joints = [(j, HEAD_TUCK / len(tuck_joints)) for j in tuck_joints]
         self._fall_direction = None
+        self._brace_rows = np.array([j for j, _ in self._brace_arms] + [j for j, _ in self._tuck_joints], dtype=int)
+        self._braced_last = None
         # Per geom of this figure: a blow on a hand, forearm, foot or shin is mostly its own strike.
         distal = {i for i, part in enumerate(humanoid.parts) if part.segment in ("hand", "finger", "forearm", "foot",
                                                                                  "toe", "shin")}
@@ -565,6 +568,8 @@ class Simulation:
             w_m = t.joint_angvel_flat[k] + de_m[:nj].ravel()
         if self.brace > 0.0:
             q_m = self._braced(q_m)
+        else:
+            self._braced_last = None
         err = self._joint_error(q_m)
         w_now = self._joint_qvel()
         inertia = self.servo.inertia[:nj] if g.adaptive else g.inertia
@@ -881,6 +886,16 @@ class Simulation:
             mujoco.mju_rotVecQuat(local, axis, self._joint_frame_inverse(j))
             mujoco.mju_axisAngle2Quat(turn, local, angle * self.brace)
             mujoco.mju_mulQuat(q[j], turn, q[j].copy())
+        # The braced joints' targets turn no faster than BRACE_TURN_SPEED from where they were last step
+        # (the capture's own targets when the brace begins): the limb reaches, the servo does not fling it.
+        rows = self._brace_rows
+        last = self._braced_last if self._braced_last is not None else q_m.reshape(-1, 4)[rows]
+        step = BRACE_TURN_SPEED * self.ref.dt
+        angle = quat.angle_between(last, q[rows])
+        fast = angle > step
+        if fast.any():
+            q[rows[fast]] = quat.slerp(last[fast], q[rows[fast]], step / angle[fast])
+        self._braced_last = q[rows].copy()
         return q.ravel()
 
     def _joint_frame_inverse(self, j: int) -> np.ndarray:
@@ -954,6 +969,8 @@ class Simulation:
         foot_of = self._foot_of_list
         efc_force = d.efc_force
         geoms = contact.geom.tolist()
+        dists = contact.dist.tolist()
+        reach = contact.includemargin.tolist()  # a contact pushes once closer than this
         addrs = contact.efc_address.tolist()
         normal_zs = contact.frame[:, 2].tolist()
         support = 0.0
@@ -966,11 +983,12 @@ class Simulation:
             g1, g2 = geoms[i]
             c1, c2 = code[g1], code[g2]
             total = c1 + c2
-            if total != _OWN and total != _OWN + _OTHER:
+            # Not this figure's, or only near (a static collider's lookahead): not a touch.
+            if (total != _OWN and total != _OWN + _OTHER) or dists[i] > reach[i]:
                 continue
             count += 1
             if fixed[g1] or fixed[g2]:
-                depth = -float(contact.dist[i])
+                depth = -dists[i]
                 if depth > static_depth:
                     static_depth = depth
             addr = addrs[i]

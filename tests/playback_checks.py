@@ -116,6 +116,8 @@ class ArmatureTrack:
     body: np.ndarray         # (nb,) bool: the bones that count as the body (see body_bones)
     ends: np.ndarray = None  # (F, nb, 3) capsule ends: the tails, end bones cut to END_LENGTH
     starts: np.ndarray = None  # (F, nb, 3) capsule starts: the heads, but a head is a sphere (see sample)
+    rotations: np.ndarray = None  # (F, nb, 3, 3) world rotation of each pose bone (unit columns)
+    shapes: dict = None      # the bake's own collision shapes per bone (``body_shapes``), None without a bake
 
     def index(self, bone: str) -> int:
         """Index of a bone by name, or by part: "pelvis", "head", "neck", "chest", "foot_l", "hand_r",
@@ -213,6 +215,20 @@ def _recorded_root(obj) -> str | None:
     return root if isinstance(root, str) and root in obj.data.bones else None
 
 
+def recorded_shapes(obj) -> dict | None:
+    """The bake record's ``body_shapes`` (bone -> kind, size, pos, quat in the bone's frame), or None."""
+    ad = obj.animation_data
+    track = ad.nla_tracks.get("Stunt Double") if ad is not None else None
+    if track is None or not len(track.strips) or track.strips[0].action is None:
+        return None
+    meta = track.strips[0].action.get("stunt_double")
+    shapes = meta.get("body_shapes") if meta is not None else None
+    if shapes is None:
+        return None
+    return {bone: {key: np.asarray(list(value[key]), dtype=float) for key in ("kind", "size", "pos", "quat")}
+            for bone, value in shapes.items()}
+
+
 def figure_height(heads: np.ndarray, body: np.ndarray) -> float:
     """Largest extent (m) of the body's bone heads along any world axis over the sampled frames (the
     add-on measures its figure the same way: a rest pose can lie along X, upright frames give the
@@ -276,6 +292,8 @@ def sample(scene, frames, armatures=(), colliders=(), radii=None) -> Playback:
     heads = [np.empty((F, n, 3)) for n in nbs]
     tails = [np.empty((F, n, 3)) for n in nbs]
     bufs = [np.empty(n * 3) for n in nbs]
+    mats = [np.empty((F, n, 3, 3)) for n in nbs]
+    mbufs = [np.empty(n * 16) for n in nbs]
     cm = np.empty((len(cols), F, 4, 4))
     boxes = np.empty((len(cols), F, 8, 3))
     keep = scene.frame_current, scene.frame_subframe
@@ -288,6 +306,8 @@ def sample(scene, frames, armatures=(), colliders=(), radii=None) -> Playback:
                 heads[a][k] = bufs[a].reshape(-1, 3) @ m[:3, :3].T + m[:3, 3]
                 obj.pose.bones.foreach_get("tail", bufs[a])
                 tails[a][k] = bufs[a].reshape(-1, 3) @ m[:3, :3].T + m[:3, 3]
+                obj.pose.bones.foreach_get("matrix", mbufs[a])  # column-major 4x4 per bone, armature space
+                mats[a][k] = m[:3, :3] @ mbufs[a].reshape(-1, 4, 4).transpose(0, 2, 1)[:, :3, :3]
             if cols:
                 depsgraph = bpy.context.evaluated_depsgraph_get() if scene == bpy.context.scene else \
                     scene.view_layers[0].depsgraph
@@ -304,7 +324,9 @@ def sample(scene, frames, armatures=(), colliders=(), radii=None) -> Playback:
         pb.armatures[obj.name] = ArmatureTrack(
             name=obj.name, frames=frames, bone_names=tuple(b.name for b in obj.pose.bones), heads=heads[a],
             tails=tails[a], radii=_radii(obj, radii, height), body=body,
-            ends=_capsule_ends(obj, heads[a], tails[a], height))
+            ends=_capsule_ends(obj, heads[a], tails[a], height),
+            rotations=mats[a] / np.maximum(np.linalg.norm(mats[a], axis=-2, keepdims=True), 1e-12),
+            shapes=recorded_shapes(obj))
         _head_spheres(obj, pb.armatures[obj.name])
     for c, obj in enumerate(cols):
         lo, hi = boxes[c].min(axis=1), boxes[c].max(axis=1)           # (F, 3) local
@@ -402,6 +424,76 @@ def penetration_by_bone(track: ArmatureTrack, box: BoxTrack) -> np.ndarray:
     depth = np.maximum(track.radii[None, :] - dist, 0.0)
     depth[:, ~track.body] = 0.0
     return depth
+
+
+def _quat_matrix(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+BOX_SURFACE_STEPS = 7  # points per edge of a body box's surface grid, probed against a collider's box
+
+
+def shape_poses(track: ArmatureTrack):
+    """Per recorded shape: (bone index, MuJoCo kind, size (3,), centres (F, 3), rotations (F, 3, 3)), placed by
+    the played bones' heads and rotations, the way the bake's own physics placed them."""
+    if track.shapes is None:
+        raise ValueError(f"'{track.name}' has no Stunt Double bake with body shapes")
+    out = []
+    for bone, sh in track.shapes.items():
+        if bone not in track.bone_names:
+            continue
+        i = track.bone_names.index(bone)
+        rot_b, head = track.rotations[:, i], track.heads[:, i]
+        for j, kind in enumerate(sh["kind"].astype(int)):
+            local_r = _quat_matrix(sh["quat"][4 * j:4 * j + 4])
+            centre = head + np.einsum("fij,j->fi", rot_b, sh["pos"][3 * j:3 * j + 3])
+            out.append((i, int(kind), sh["size"][3 * j:3 * j + 3], centre, rot_b @ local_r))
+    return out
+
+
+def exact_penetration_by_shape(track: ArmatureTrack, box: BoxTrack) -> list[tuple[str, np.ndarray]]:
+    """(bone, (F,) depth m) for every collision shape of the bake's figure into ``box``: spheres and capsules
+    exactly, body boxes by a surface grid and the collider's corners (to well under a millimetre here)."""
+    assert np.array_equal(track.frames, box.frames), "sample the armature and the box together"
+    out = []
+    c_box, a_box, h_box = box.centres, box.axes, box.half
+    for i, kind, size, centre, rot in shape_poses(track):
+        if kind == 2:    # sphere
+            depth = size[0] - box_sdf(centre, c_box, a_box, h_box)
+        elif kind == 3:  # capsule along its local z
+            axis = rot[:, :, 2] * size[1]
+            depth = size[0] - segment_box_distance(centre - axis, centre + axis, c_box, a_box, h_box)
+        elif kind == 6:  # box: its surface points into the collider, the collider's corners into it
+            n = BOX_SURFACE_STEPS
+            g = np.linspace(-1.0, 1.0, n)
+            grid = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+            grid = grid[np.abs(grid).max(axis=1) == 1.0] * size                     # (P, 3) on the surface
+            points = centre[:, None] + np.einsum("fij,pj->fpi", rot, grid)
+            into = -box_sdf(points, c_box[:, None], a_box[:, None], h_box[:, None]).min(axis=1)
+            corners = np.stack(np.meshgrid([-1, 1], [-1, 1], [-1, 1], indexing="ij"), -1).reshape(-1, 3) * h_box[:, None]
+            corner_points = c_box[:, None] + np.einsum("fij,fpj->fpi", a_box, corners)
+            back = -box_sdf(corner_points, centre[:, None], rot[:, None], np.broadcast_to(size, centre.shape)[:, None])
+            depth = np.maximum(into, back.max(axis=1))
+        else:
+            raise ValueError(f"no penetration test for geom kind {kind}")
+        out.append((track.bone_names[i], np.maximum(depth, 0.0)))
+    return out
+
+
+def exact_static_penetration(pb: Playback, armature: str) -> tuple[np.ndarray, list]:
+    """(F,) deepest penetration (m) of the bake's own body shapes into any Static box per frame, and per frame
+    "bone -> box" of the deepest (None where nothing touches)."""
+    track = pb.armatures[armature]
+    deepest = np.zeros(len(pb.frames))
+    where = [None] * len(pb.frames)
+    for b in pb.static_boxes():
+        for bone, depth in exact_penetration_by_shape(track, b):
+            for f in np.flatnonzero(depth > deepest):
+                deepest[f], where[f] = depth[f], f"{bone} -> {b.name}"
+    return deepest, where
 
 
 def penetration(track: ArmatureTrack, box: BoxTrack) -> np.ndarray:

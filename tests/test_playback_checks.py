@@ -231,3 +231,67 @@ def test_capture_walks_through_the_wall_scene(empty_file, shared_data):
     assert depth.max() > 0.15                    # the capture walks straight through the 2 m wall
     assert depth[0] == 0.0                       # it starts 2.5 m before it
     assert 0.02 < step.max() < 0.2               # a walk, with no jump anywhere (m per frame)
+
+
+def _one_bone_track(shapes: dict, head, rotation) -> pc.ArmatureTrack:
+    head = np.asarray(head, dtype=float)[None, None]
+    return pc.ArmatureTrack(name="A", frames=np.array([1]), bone_names=("B",), heads=head, tails=head + 0.1,
+                            radii=np.array([0.0]), body=np.array([True]),
+                            rotations=np.asarray(rotation, dtype=float)[None, None],
+                            shapes={"B": {k: np.asarray(v, dtype=float) for k, v in shapes.items()}})
+
+
+def test_exact_shapes_known_depths():
+    """The bake's own shapes against a 2 x 2 x 2 m box at the origin: a sphere, a capsule and a box
+    (turned 45 degrees so a corner leads), each placed to go a known depth in."""
+    wall = pc.BoxTrack(name="W", role="STATIC", frames=np.array([1]), centres=np.zeros((1, 3)),
+                       axes=np.eye(3)[None], half=np.ones((1, 3)))
+    eye = np.eye(3)
+    sphere = _one_bone_track({"kind": [2], "size": [0.1, 0, 0], "pos": [0.0, 0.0, 0.5], "quat": [1, 0, 0, 0]},
+                             (1.07, 0.0, -0.5), eye)
+    assert pc.exact_penetration_by_shape(sphere, wall)[0][1][0] == pytest.approx(0.03, abs=1e-9)
+    # A capsule (r 0.05, half-length 0.2) along world x after the bone's 90 degree turn about y, its tip 2 cm in.
+    turn = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    capsule = _one_bone_track({"kind": [3], "size": [0.05, 0.2, 0], "pos": [0, 0, 0], "quat": [1, 0, 0, 0]},
+                              (1.0 + 0.25 - 0.02, 0.3, 0.0), turn)
+    assert pc.exact_penetration_by_shape(capsule, wall)[0][1][0] == pytest.approx(0.02, abs=1e-6)
+    # A cube of half-size 0.1 turned 45 degrees about z: its leading edge sqrt(2)*0.1 from its centre.
+    c, s = np.cos(np.pi / 4), np.sin(np.pi / 4)
+    spin = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    cube = _one_bone_track({"kind": [6], "size": [0.1, 0.1, 0.1], "pos": [0, 0, 0], "quat": [1, 0, 0, 0]},
+                           (1.0 + np.sqrt(2) * 0.1 - 0.015, 0.2, 0.3), spin)
+    assert pc.exact_penetration_by_shape(cube, wall)[0][1][0] == pytest.approx(0.015, abs=1e-6)
+    # A collider's corner into a flat body box: the box's grid misses it, the corners do not.
+    plate = _one_bone_track({"kind": [6], "size": [0.5, 0.5, 0.05], "pos": [0, 0, 0], "quat": [1, 0, 0, 0]},
+                            (1.0, 1.0, 1.0 + 0.05 - 0.01), eye)
+    assert pc.exact_penetration_by_shape(plate, wall)[0][1][0] == pytest.approx(0.01, abs=1e-6)
+    clear = _one_bone_track({"kind": [2], "size": [0.1, 0, 0], "pos": [0, 0, 0], "quat": [1, 0, 0, 0]},
+                            (1.2, 0.0, 0.0), eye)
+    assert pc.exact_penetration_by_shape(clear, wall)[0][1][0] == 0.0
+
+
+def test_exact_shapes_are_the_runs_own(empty_file, shared_data, scene_job):
+    """On a real bake the shapes placed by the played bones are where the run had its geoms."""
+    import demo_scenes
+    built = demo_scenes.scene_wall(shared_data)
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = built.start, built.end
+    demo_scenes.select(built.armature)
+    assert bpy.ops.stunt_double.simulate_range(frame_start=built.start, frame_end=built.end) == {'FINISHED'}
+    character = scene_job.last_job.sim.characters[0]
+    run = character.result()
+    frames = np.arange(built.start + 8, built.end - 12)  # past the blend-in, before the recover window
+    track = pc.sample(scene, frames, [built.armature]).armatures[built.armature.name]
+    pos, rot = run.sample(frames.astype(float))
+    names = list(character.h.skeleton.names)
+    model = character.model
+    worst = 0.0
+    for i, kind, size, centre, _ in pc.shape_poses(track):
+        b = names.index(track.bone_names[i])
+        body = int(character.h.body_ids[b])
+        local = [g for g in range(model.body_geomadr[body], model.body_geomadr[body] + model.body_geomnum[body])
+                 if model.geom_contype[g] or model.geom_conaffinity[g]]
+        expected = [pos[:, b] + rot[:, b] @ model.geom_pos[g] for g in local]
+        worst = max(worst, min(float(np.abs(centre - e).max()) for e in expected))
+    print(f"bake's shapes as played against the run's geoms: {worst * 1000:.2f} mm at most")
+    assert worst <= 0.002

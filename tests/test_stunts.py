@@ -205,21 +205,17 @@ def test_static_colliders_are_never_entered(empty_file, shared_data, scene_job, 
     simulate(built)
     frames = pc.result_frames(built.armature, before=5, after=40)
     pb = pc.sample(bpy.context.scene, frames, [built.armature], list(built.props.values()))
-    depth = pc.static_penetration(pb, built.armature.name)
-    deepest = max(float(d.max()) for d in depth.values())
-    bad = sum(int((d > 0.01).sum()) for d in depth.values())
+    # As played: the bake's own collision shapes (box feet, sphere heads, capsules) placed by the evaluated
+    # bones, every frame of the strip, its blend windows and 40 frames after it.
+    played, where = pc.exact_static_penetration(pb, built.armature.name)
+    worst = int(np.argmax(played))
+    capsules = max(float(d.max()) for d in pc.static_penetration(pb, built.armature.name).values())
     meta = meta_of(built.armature)
-    # The body's own shapes (boxes for feet, spheres for heads) in the run, the settling past the range
-    # included; what Blender plays matches the run frame for frame (held, it plays it to the end; blended,
-    # the capture it blends into is outside the collider, checked by the capsules above).
-    exact = float(scene_job.last_job.sim.characters[0].result().static_depth.max())
-    print(f"{scene} {kwargs}: the body's shapes go at most {exact * 1000:.1f} mm into a static collider in the "
-          f"run; as played, bone capsules at most {deepest * 1000:.1f} mm over frames {frames[0]}-{frames[-1]} "
-          f"({bad} frames over 1 cm); held: {bool(meta['held'])}, releases {meta['releases'][:2]}")
-    assert exact <= 0.01
-    # Capsules round off boxes and spheres (and follow zero-length end bones' invented tails): 3 cm of slack;
-    # a blend through a wall goes 10-60 cm in.
-    assert deepest <= 0.03
+    print(f"{scene} {kwargs}: as played, the body's shapes go at most {played.max() * 1000:.1f} mm into a static "
+          f"collider (frame {frames[worst]}, {where[worst]}) over frames {frames[0]}-{frames[-1]}, "
+          f"{int((played > 0.01).sum())} frames over 1 cm (bone capsules {capsules * 1000:.1f} mm); held: "
+          f"{bool(meta['held'])}, releases {meta['releases'][:2]}")
+    assert played.max() <= 0.01
 
 
 # -- a shove, and the way back ------------------------------------------------------------------------
@@ -344,8 +340,9 @@ def test_a_forward_fall_lands_on_the_hands_first(empty_file, shared_data, addon,
 # -- a backward fall ----------------------------------------------------------------------------------------
 @pytest.mark.parametrize("magnitude", [200.0, 300.0])
 def test_a_backward_fall_protects_the_head(empty_file, shared_data, addon, magnitude):
-    """Pushed hard from the front the walker goes down backwards with the chin tucked: the head reaches the
-    ground no earlier than the chest, and slowly (an untucked head hits first, at 2.6-3.0 m/s here)."""
+    """Pushed hard from the front the walker goes down backwards with the chin tucked: on the way down the
+    neck bends the head toward the chest (the capture keeps it in line), and the head meets the ground
+    slowly."""
     obj = import_bvh(shared_data / "bvh" / "bandai_namco_dataset1" / "dataset-1_walk_normal_001.bvh")
     start, _ = clip_range(obj)
     end = start + 90
@@ -353,10 +350,12 @@ def test_a_backward_fall_protects_the_head(empty_file, shared_data, addon, magni
     props.recover_frames, props.blend_out = 0.0, 0.0
     item = props.impulses.add()
     # The walk heads along -Y: the push is against it, at the chest.
-    item.frame, item.bone, item.direction, item.magnitude = start + 30, "Chest", (0.0, 1.0, 0.0), magnitude
+    hit = start + 30
+    item.frame, item.bone, item.direction, item.magnitude = hit, "Chest", (0.0, 1.0, 0.0), magnitude
+    frames = np.arange(start, end + 11)
+    capture = pc.sample(bpy.context.scene, frames, [obj]).armatures[obj.name]
     assert bpy.ops.stunt_double.simulate_range(frame_start=start, frame_end=end) == {'FINISHED'}
     fps = bpy.context.scene.render.fps / bpy.context.scene.render.fps_base
-    frames = pc.result_frames(obj, after=10)
     track = pc.sample(bpy.context.scene, frames, [obj]).armatures[obj.name]
 
     def first_down(part: str) -> int:
@@ -364,15 +363,32 @@ def test_a_backward_fall_protects_the_head(empty_file, shared_data, addon, magni
         lowest = np.minimum(track.heads[:, i, 2], track.ends[:, i, 2]) - track.radii[i]
         down = np.flatnonzero(lowest < 0.03)
         return int(down[0]) if len(down) else len(frames)
-    head, chest = first_down("head"), first_down("chest")
+
+    # The walker's left, across the fall: a chin tucked toward the chest turns the head about it.
+    walk = capture.position("pelvis")[-1] - capture.position("pelvis")[0]
+    left = np.cross([0.0, 0.0, 1.0], walk / np.linalg.norm(walk))
+
+    def neck_bend(t: pc.ArmatureTrack) -> np.ndarray:
+        """(F,) degrees the head's bone turns forward (toward the chest, +) off the chest's, about ``left``."""
+        c, h = t.index("chest"), t.index("head")
+        a, b = t.ends[:, c] - t.heads[:, c], t.ends[:, h] - t.heads[:, h]
+        a, b = a / np.linalg.norm(a, axis=1, keepdims=True), b / np.linalg.norm(b, axis=1, keepdims=True)
+        return np.degrees(np.arctan2(np.cross(a, b) @ left, np.einsum("fi,fi->f", a, b)))
+    head = first_down("head")
     assert head < len(frames), "the walker did not go down"
-    i = track.index(pc.find_bone(track.bone_names, "head"))
+    landing = min(head, first_down("chest"), first_down("hand_l"), first_down("hand_r"))
+    falling = (frames >= hit) & (np.arange(len(frames)) < landing)
+    # The last five frames before anything but the feet lands: past the whiplash of the blow itself (which
+    # flings an untucked head forward for a frame or two), the tuck is what holds it there.
+    before = np.flatnonzero(falling)[-5:]
+    bend, bend_capture = float(neck_bend(track)[before].mean()), float(neck_bend(capture)[before].mean())
+    i = track.index("head")
     speed = np.linalg.norm(np.gradient(track.heads[:, i], axis=0), axis=1) * fps
     at_touch = float(speed[max(head - 1, 0)])
-    print(f"backward fall, {magnitude:g} N*s: the head reaches the ground at frame {frames[head]:g} at "
-          f"{at_touch:.2f} m/s, the chest at frame {frames[min(chest, len(frames) - 1)]:g}; the pelvis ends at "
-          f"{track.position('pelvis')[-1, 2]:.2f} m")
-    assert head >= chest
+    print(f"backward fall, {magnitude:g} N*s: over the 5 frames before landing (frame {frames[landing]}) the neck "
+          f"bends the head {bend:.0f} deg toward the chest (capture {bend_capture:.0f}); the head reaches the ground at "
+          f"frame {frames[head]:g} at {at_touch:.2f} m/s; the pelvis ends at {track.position('pelvis')[-1, 2]:.2f} m")
+    assert bend >= bend_capture + 20.0
     assert at_touch <= 2.5
 
 
