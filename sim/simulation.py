@@ -337,8 +337,9 @@ class Simulation:
         self._full_grip = [float(settings.friction)] * len(feet)
         self._stance_xy_list = self.stance.xy.tolist() if len(feet) else None
         self._push, self._no_torque = np.zeros(3), np.zeros(3)
-        self._foot_cop = np.zeros((len(feet), 3))
-        self._foot_load = np.zeros(len(feet))
+        # Per foot: the load-weighted sum of its contact points and the load (Python floats: a handful).
+        self._foot_cop = [[0.0, 0.0, 0.0] for _ in feet]
+        self._foot_load = [0.0] * len(feet)
         self._feet_on: set = set()
         self._sole_point = np.zeros(3)
         self._support_now = 0.0
@@ -851,7 +852,8 @@ class Simulation:
         for i, share in loads:
             w = -share / total
             push[0], push[1], push[2] = w * fx, w * fy, w * fz
-            np.divide(self._foot_cop[i], self._foot_load[i], out=point)
+            c, load = self._foot_cop[i], self._foot_load[i]
+            point[0], point[1], point[2] = c[0] / load, c[1] / load, c[2] / load
             # mq += J_point^T (-share * force), in one C call.
             mujoco.mj_applyFT(m, d, push, no_torque, point, self._foot_bodies[self._foot_list[i]], mq)
 
@@ -925,6 +927,8 @@ class Simulation:
         stance = self._ref_support[min(self.k, len(self._ref_support) - 1)]
         if not stance.any():
             return False  # the capture itself is in the air (a run, a jump): so may the double be
+        if self._feet_on and not self._knocked:
+            return False  # a foot stands on something (a knocked figure's ground height is still tracked)
         return self._lowest_gap() >= SUPPORT_GAP
 
     def _lowest_gap(self) -> float:
@@ -979,6 +983,7 @@ class Simulation:
         fixed = self._fixed_list
         blows = None
         cop, load = self._foot_cop, self._foot_load
+        positions = None
         for i in range(ncon):
             g1, g2 = geoms[i]
             c1, c2 = code[g1], code[g2]
@@ -1004,12 +1009,19 @@ class Simulation:
                 if foot >= 0:
                     # Each standing foot's centre of pressure: where the ground pushes on it now.
                     w = normal + 1e-9
+                    if positions is None:
+                        positions = contact.pos.tolist()
+                    x, y, z = positions[i]
                     if foot not in feet_on:
                         feet_on.add(foot)
-                        cop[foot] = 0.0
-                        load[foot] = 0.0
-                    cop[foot] += w * contact.pos[i]
-                    load[foot] += w
+                        cop[foot] = [w * x, w * y, w * z]
+                        load[foot] = w
+                    else:
+                        c = cop[foot]
+                        c[0] += w * x
+                        c[1] += w * y
+                        c[2] += w * z
+                        load[foot] += w
             elif total == _OWN + _OTHER:  # standing on a prop or a ledge is support, not a blow
                 if blows is None:
                     blows = []
