@@ -10,37 +10,15 @@ from dataclasses import replace
 
 import numpy as np
 
+from ..sim import quat
 from . import action_io, control_rig, tracks
+from .pose_math import affine_inverse
 from .rig import RigSamples
 from .rotations import (EULER_ORDERS, euler_compatible, matrix_to_euler, matrix_to_quat, quat_compatible,
                         quat_to_axis_angle)
 
 TRACK_NAME = "Stunt Double"
 CAPTURE_TRACK_NAME = "Stunt Double Capture"
-
-
-def affine_inverse(a: np.ndarray) -> np.ndarray:
-    """Inverse of affine 4x4 matrices (..., 4, 4) by the 3x3 adjugate: batched LAPACK is far slower here."""
-    m = a[..., :3, :3]
-    m00, m01, m02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
-    m10, m11, m12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
-    m20, m21, m22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
-    out = np.zeros_like(a, dtype=np.float64)
-    inv3 = out[..., :3, :3]
-    inv3[..., 0, 0] = m11 * m22 - m12 * m21
-    inv3[..., 0, 1] = m02 * m21 - m01 * m22
-    inv3[..., 0, 2] = m01 * m12 - m02 * m11
-    inv3[..., 1, 0] = m12 * m20 - m10 * m22
-    inv3[..., 1, 1] = m00 * m22 - m02 * m20
-    inv3[..., 1, 2] = m02 * m10 - m00 * m12
-    inv3[..., 2, 0] = m10 * m21 - m11 * m20
-    inv3[..., 2, 1] = m01 * m20 - m00 * m21
-    inv3[..., 2, 2] = m00 * m11 - m01 * m10
-    det = m00 * inv3[..., 0, 0] + m01 * inv3[..., 1, 0] + m02 * inv3[..., 2, 0]
-    inv3 /= det[..., None, None]
-    out[..., :3, 3] = -(inv3 @ a[..., :3, 3:4])[..., 0]
-    out[..., 3, 3] = 1.0
-    return out
 
 
 def _frame_index(rig: RigSamples, frames: np.ndarray):
@@ -70,10 +48,11 @@ def simulated_basis(rig: RigSamples, frames: np.ndarray, sim_heads: np.ndarray,
     slot = {int(b): n for n, b in enumerate(sim)}
     parents = rig.bone_parents[sim]
     rest_parent = np.where((parents < 0)[:, None, None], np.eye(4), rig.rest_local[np.maximum(parents, 0)])
-    rest_to_parent = np.linalg.inv(rig.rest_local[sim]) @ rest_parent  # (n, 4, 4), constant
-    # Rest offsets are rotations up to float32 noise; made exact, products with them need no normalising.
-    u, _, vt = np.linalg.svd(rest_to_parent[:, :3, :3])
-    rest_turn = u @ vt
+    rest_to_parent = affine_inverse(rig.rest_local[sim]) @ rest_parent  # (n, 4, 4), constant
+    # Rest offsets are rotations up to float32 noise; made exact, products with them need no normalising
+    # (through a unit quaternion: no LAPACK, whose first call in a process costs a fifth of a second).
+    rest_turn = quat.to_matrix(quat.from_matrix(rest_to_parent[:, :3, :3] / np.linalg.norm(
+        rest_to_parent[:, :3, :3], axis=-2, keepdims=True)))
     F = len(sim_rot)
     rot = np.empty((len(sim), F, 3, 3))
     root_loc = np.zeros((F, 3))

@@ -55,10 +55,35 @@ def basis_matrix(ch: PoseChannels, b: int, mode: str, connected: bool, out: np.n
     return out
 
 
+def affine_inverse(a: np.ndarray) -> np.ndarray:
+    """Inverse of affine 4x4 matrices (..., 4, 4) by the 3x3 adjugate: batched LAPACK is far slower here
+    (and its first call in a process costs a fifth of a second)."""
+    m = a[..., :3, :3]
+    m00, m01, m02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
+    m10, m11, m12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
+    m20, m21, m22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
+    out = np.zeros_like(a, dtype=np.float64)
+    inv3 = out[..., :3, :3]
+    inv3[..., 0, 0] = m11 * m22 - m12 * m21
+    inv3[..., 0, 1] = m02 * m21 - m01 * m22
+    inv3[..., 0, 2] = m01 * m12 - m02 * m11
+    inv3[..., 1, 0] = m12 * m20 - m10 * m22
+    inv3[..., 1, 1] = m00 * m22 - m02 * m20
+    inv3[..., 1, 2] = m02 * m10 - m00 * m12
+    inv3[..., 2, 0] = m10 * m21 - m11 * m20
+    inv3[..., 2, 1] = m01 * m20 - m00 * m21
+    inv3[..., 2, 2] = m00 * m11 - m01 * m10
+    det = m00 * inv3[..., 0, 0] + m01 * inv3[..., 1, 0] + m02 * inv3[..., 2, 0]
+    inv3 /= det[..., None, None]
+    out[..., :3, 3] = -(inv3 @ a[..., :3, 3:4])[..., 0]
+    out[..., 3, 3] = 1.0
+    return out
+
+
 def pose_matrices(rest_local: np.ndarray, parents, modes: tuple[str, ...], connected, ch: PoseChannels) -> np.ndarray:
     """Armature-space pose matrices (nb, F, 4, 4); bones come parents first, ``parents`` -1 at roots."""
     nb, F = ch.euler.shape[:2]
-    inv_rest = np.linalg.inv(rest_local)
+    inv_rest = affine_inverse(rest_local)
     pose = np.empty((nb, F, 4, 4))
     basis = np.empty((F, 4, 4))
     for b, p in enumerate(parents):

@@ -369,11 +369,14 @@ def _view_axes(root_path: np.ndarray, moving_pts: np.ndarray, others: list[np.nd
 
 
 def render_contact_sheet(scene, obj, filepath: str, frames: int = 8, resolution: tuple = (1280, 720),
-                         columns: int = 4, frame_range: tuple | None = None, report=None) -> PreviewResult:
+                         columns: int = 4, frame_range: tuple | None = None, report=None,
+                         fit_height: bool = False) -> PreviewResult:
     """Render the contact sheet of ``obj``'s bake to ``filepath`` (PNG) and return what was drawn.
 
     ``resolution`` is the size of each rendered frame; the sheet tiles them
-    ``columns`` wide. ``frame_range`` defaults to the baked range.
+    ``columns`` wide. ``frame_range`` defaults to the baked range. ``fit_height``
+    lowers each frame's height to what the action needs when it is wider than
+    it is tall (never below a quarter of the width).
 
     Every cell is seen by one fixed orthographic camera that frames the whole
     action (every figure, capture and simulation, at every cell's frame, and
@@ -542,6 +545,11 @@ def render_contact_sheet(scene, obj, filepath: str, frames: int = 8, resolution:
             clipped = np.where(whole[:, None], along, np.clip(along, lo - margin, hi + margin))
             lo, hi = min(lo, float(clipped.min())), max(hi, float(clipped.max()))
             zmax = max(zmax, float(np.clip(up_, zmin, zmax + margin).max()))
+        if fit_height:
+            # As tall as the figures and props reach, at the width the action needs (even, for the halves).
+            wide = max((hi - lo) / 0.86, 0.4)
+            needed = (zmax - zmin) / ((1.0 - LABEL_BAND) * 0.9) * 1.1
+            h = min(h, max(w // 4, int(math.ceil(w * needed / (2.0 * wide)))))
         aspect = h / w
         # Each half is d wide and the frame is 2 d * aspect high; leave room for the labels.
         d = max((hi - lo) / 0.86, 0.4, (zmax - zmin) / (2.0 * aspect * (1.0 - LABEL_BAND) * 0.9))

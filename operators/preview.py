@@ -2,7 +2,7 @@
 
 
 import bpy
-from bpy.props import IntProperty, StringProperty
+from bpy.props import BoolProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper
 
 from ..addon import pending, preview
@@ -34,6 +34,10 @@ action. The scene is left unchanged"""
     resolution_y: IntProperty(name="Height", description="Height of each frame in pixels",
                               default=720, min=16, max=4320)
     columns: IntProperty(name="Columns", description="Frames per row of the sheet", default=4, min=1, max=16)
+    fit_height: BoolProperty(name="Fit Height",
+                             description="Make each frame only as tall as the action needs (a long, low action "
+                                         "such as a car throw then fills the frame instead of empty sky)",
+                             default=False)
 
     @classmethod
     def poll(cls, context):
@@ -55,7 +59,7 @@ action. The scene is left unchanged"""
             with pending.kept(context.scene):  # the render steps frames: un-keyed edits are put back
                 result = preview.render_contact_sheet(context.scene, obj, path, frames=self.frames,
                                                       resolution=(self.resolution_x, self.resolution_y),
-                                                      columns=self.columns)
+                                                      columns=self.columns, fit_height=self.fit_height)
         except StuntDoubleError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}

@@ -102,6 +102,22 @@ def test_contact_sheet_halves_match_without_a_shove_and_leaves_the_scene_alone(a
     assert max(mismatch) < 0.08
 
 
+def test_fit_height_crops_the_sky_of_a_long_walk(addon, walk, tmp_path):
+    """A 5 m walk is wider than tall: Fit Height gives shorter frames with the same figures in them."""
+    _bake(addon, walk)
+    full, _ = _sheet(addon, walk, tmp_path / "full.png", frames=4, resolution=(W, H))
+    fit, _ = _sheet(addon, walk, tmp_path / "fit.png", frames=4, resolution=(W, H), fit_height=True)
+    w, h = fit.cell_size
+    print(f"fit height: {W}x{H} frames become {w}x{h}")
+    assert w == W and W // 4 <= h < H
+    assert _png_size(fit.filepath) == (4 * W, h)
+    for i in range(4):
+        # The same camera width: the figures cover as many pixels, and none is cut at the top or the bottom.
+        assert fit.halves(i)[1].sum() == pytest.approx(full.halves(i)[1].sum(), rel=0.05)
+        body = fit.alpha[i][int(math.ceil(h * 0.12)) + 1:]
+        assert not body[0].any() and not body[-1].any()
+
+
 def test_contact_sheet_halves_differ_when_the_figure_is_shoved(addon, walk, tmp_path):
     schedule = _mod(addon, "sim.schedule")
     # Forward along the walk (-Y here), i.e. across the side camera's view.

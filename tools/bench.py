@@ -5,10 +5,16 @@ Each ``--dist`` is an extension build bundling one mujoco-core release (``make b
 MuJoCo; the coordinator asks them for one sample at a time, in turn, so a change in the machine's load
 falls on every engine alike. Each line gives the median and the minimum over the samples.
 
-- simulate / raw mj_step: the controlled simulation against plain mj_step calls on the same model for
-  the same number of steps; MRAC adds: the adaptive run's ratio less the fixed-gain run's;
-- simulate / replayed mj_step: the same against mj_step from each state the run recorded (the same
-  motion with its own contacts: a double whose feet carry it has contacts a held pose does not);
+- simulate / its own mj_step: the controlled simulation's stepping loop against the mj_step calls inside
+  it (timed in the same run): what the controller adds to the physics of that very motion; fixed gains
+  (MANUAL) the same for a fixed-gain run, and MRAC adds: the adaptive run's ratio less the fixed-gain run's;
+- simulate / replayed mj_step: the same against mj_step from each state the run recorded, stepped again
+  with no controller (the same motion with its own contacts);
+- simulate / mj_step, held pose: against plain mj_step from the first state with the servos holding their
+  first targets. A double whose feet carry its weight has contacts a held, hovering pose has not, so the
+  physics of the run costs more than this (the two rows above are the like-for-like ones);
+- Simulate Range operator / its mj_step: the whole wait, from the operator call to the baked NLA (wall
+  time), against the mj_step calls inside it;
 - (sampling + bake) / simulate: Blender-side cost against the physics;
 - real-time factor: simulated seconds per second;
 - raw mj_step / first engine's: how much longer an engine takes than the first to step the same model.
@@ -78,12 +84,46 @@ def replay_step_time(sim) -> float:
     return time.thread_time() - t
 
 
-def run_job(job) -> float:
-    """CPU seconds of the job's stepping loop."""
-    t = time.thread_time()
-    while job.step(1000):
-        pass
-    return time.thread_time() - t
+def run_job(job) -> tuple[float, float]:
+    """CPU seconds of the job's stepping loop, and of the mj_step calls inside it.
+
+    The calls are timed by wrapping ``mujoco.mj_step`` for the run (here, not in the add-on); the wrapper's
+    own cost (two clock reads a call) falls on the loop's side of the ratio.
+    """
+    import mujoco
+    step, inside = mujoco.mj_step, [0.0]
+
+    def timed(m, d, nstep=1):
+        t0 = time.thread_time()
+        step(m, d, nstep)
+        inside[0] += time.thread_time() - t0
+    mujoco.mj_step = timed
+    try:
+        t = time.thread_time()
+        while job.step(1000):
+            pass
+        return time.thread_time() - t, inside[0]
+    finally:
+        mujoco.mj_step = step
+
+
+def timed_operator(bpy, start: int, end: int) -> tuple[float, float]:
+    """Wall seconds of one Simulate Range, from the operator call to the baked NLA, and of its mj_step calls."""
+    import mujoco
+    step, inside = mujoco.mj_step, [0.0]
+
+    def timed(m, d, nstep=1):
+        t0 = time.perf_counter()
+        step(m, d, nstep)
+        inside[0] += time.perf_counter() - t0
+    mujoco.mj_step = timed
+    try:
+        t = time.perf_counter()
+        if bpy.ops.stunt_double.simulate_range(frame_start=start, frame_end=end) != {'FINISHED'}:
+            raise RuntimeError("Simulate Range did not finish")
+        return time.perf_counter() - t, inside[0]
+    finally:
+        mujoco.mj_step = step
 
 
 # ---------------------------------------------------------------------------------------------------- worker
@@ -112,12 +152,14 @@ class Worker:
             obj.stunt_double.gain_mode = mode
             settings = self.runner.settings_from_props(obj.stunt_double)
             job = self.runner.SimulationJob(scene, obj, start, end, settings)
-            out[mode] = run_job(job)
+            out[mode], out[mode + "_physics"] = run_job(job)
         sim = job.sim
         replay = replay_step_time(sim)
         summary = job.finish(obj)
         # Blender-side costs are wall times (job.timings), so they are set against the loop's wall time.
+        whole, whole_physics = timed_operator(bpy, start, end)
         out.update(raw=raw_step_time(self.runner.SimulationJob(scene, obj, start, end, settings).sim), replay=replay,
+                   operator=whole, operator_physics=whole_physics,
                    sample=job.timings["sample"], bake=job.timings["bake"], build=job.timings["build"],
                    simulate_wall=job.timings["simulate"],
                    duration=(end - start) / fps,
@@ -161,14 +203,14 @@ class Worker:
         sim = job.sim
         data0 = mujoco.MjData(sim.model)
         data0.qpos[:], data0.qvel[:] = sim.data.qpos, sim.data.qvel
-        simulate = run_job(job)
+        simulate, physics = run_job(job)
         sub = sim.characters[0].h.substeps
         t = time.thread_time()
         for _ in range(sim.ref.steps):
             mujoco.mj_step(sim.model, data0, sub)
         raw = time.thread_time() - t
         summary = job.finish(first)
-        return dict(simulate=simulate, raw=raw, duration=(end - start) / fps,
+        return dict(simulate=simulate, physics=physics, raw=raw, duration=(end - start) / fps,
                     title=f"2 walkers + {boxes} dynamic boxes, {end - start} frames = {(end - start) / fps:.2f} s, "
                           f"{sim.ref.steps} control steps x {sub} substeps, nbody {sim.model.nbody}",
                     report=summary.report)
@@ -253,13 +295,16 @@ def engine_rows(samples: list[list[dict]], key: str) -> list[tuple[str, list[lis
 
 def report_clip(engines: list[Engine], label: str, samples: list[list[dict]]) -> None:
     print(f"\n{label}: {samples[0][0]['title']}")
-    adaptive = [[s["ADAPTIVE"] / s["raw"] for s in mine] for mine in samples]
-    manual = [[s["MANUAL"] / s["raw"] for s in mine] for mine in samples]
+    adaptive = [[s["ADAPTIVE"] / s["ADAPTIVE_physics"] for s in mine] for mine in samples]
+    manual = [[s["MANUAL"] / s["MANUAL_physics"] for s in mine] for mine in samples]
     table(engines, [
-        ("simulate / raw mj_step", adaptive, ".2f"),
-        ("simulate / replayed mj_step", [[s["ADAPTIVE"] / s["replay"] for s in mine] for mine in samples], ".2f"),
+        ("simulate / its own mj_step", adaptive, ".2f"),
         ("  fixed gains (MANUAL)", manual, ".2f"),
         ("  MRAC adds", [[a - m for a, m in zip(av, mv)] for av, mv in zip(adaptive, manual)], "+.2f"),
+        ("simulate / replayed mj_step", [[s["ADAPTIVE"] / s["replay"] for s in mine] for mine in samples], ".2f"),
+        ("simulate / mj_step, held pose", [[s["ADAPTIVE"] / s["raw"] for s in mine] for mine in samples], ".2f"),
+        ("Simulate Range operator / its mj_step, wall", [[s["operator"] / s["operator_physics"] for s in mine]
+                                                         for mine in samples], ".2f"),
         ("(sample + bake) / simulate, wall", [[(s["sample"] + s["bake"]) / s["simulate_wall"] for s in mine]
                                               for mine in samples], ".2f"),
         ("build / simulate, wall", [[s["build"] / s["simulate_wall"] for s in mine] for mine in samples], ".2f"),
@@ -274,7 +319,8 @@ def report_scene(engines: list[Engine], samples: list[list[dict]]) -> None:
     print(f"\nscene: {samples[0][0]['title']}")
     table(engines, [
         ("real-time factor", [[s["duration"] / s["simulate"] for s in mine] for mine in samples], ".1f"),
-        ("simulate / raw mj_step", [[s["simulate"] / s["raw"] for s in mine] for mine in samples], ".2f"),
+        ("simulate / its own mj_step", [[s["simulate"] / s["physics"] for s in mine] for mine in samples], ".2f"),
+        ("simulate / mj_step, no control", [[s["simulate"] / s["raw"] for s in mine] for mine in samples], ".2f"),
         *engine_rows(samples, "raw"),
     ])
     for e, mine in zip(engines, samples):

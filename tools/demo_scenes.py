@@ -340,7 +340,7 @@ def _sheet(built: Built, out: Path) -> None:
     bpy = _bpy()
     path = out.with_name(out.stem + "_sheet.png")
     select(built.armature)
-    bpy.ops.stunt_double.render_preview(filepath=str(path), frames=8)
+    bpy.ops.stunt_double.render_preview(filepath=str(path), frames=8, fit_height=True)
     print(f"contact sheet {path}")
 
 
