@@ -5,7 +5,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .humanoid import Humanoid, geom_bottoms_along
+from .humanoid import Humanoid, geom_bottoms_posed
 from .reference import Reference
 from .simulation import SimResult
 
@@ -69,8 +69,8 @@ def tracking_report(humanoid: Humanoid, reference: Reference, result: SimResult,
     sink = np.zeros(K + 1)
     if len(humanoid.foot_geoms):
         floor = humanoid.floor_height if floor_heights is None else np.asarray(floor_heights)[: K + 1]
-        sink = floor - geom_bottoms_along(humanoid.model, result.qpos[: K + 1],
-                                                          humanoid.foot_geoms).min(axis=1)
+        sink = floor - geom_bottoms_posed(humanoid.model, humanoid.body_ids, result.body_pos[: K + 1],
+                                          result.body_quat[: K + 1], humanoid.foot_geoms).min(axis=1)
     sink = np.maximum(sink, 0.0)
     deepest = float(sink.max())
     deepest_clean = float(sink[~near_all].max()) if np.any(~near_all) else deepest
