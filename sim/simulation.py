@@ -43,6 +43,7 @@ from .reference import Reference
 from .release import REACQUIRE_DRIFT, REACQUIRE_FACTOR, REACQUIRE_HEIGHT, REACQUIRE_TILT, ReleaseThresholds, RootRelease
 from .schedule import Impulse, StrengthSchedule
 from .settings import SimSettings
+from .stance import outside_support
 
 ADAPT_EVERY = 4  # control steps per adaptation update: the estimates move far slower than 100 Hz
 # A servo cannot settle in fewer than this many control periods: a 100 Hz loop holds t_s >= 0.06 s.
@@ -54,6 +55,8 @@ ANCHOR_SETTLE = 0.3      # s: after a knock the root height follows the ground t
 SUPPORT_NORMAL_Z = 0.7   # a contact whose normal points this much up under the figure carries it
 SUPPORT_EVERY = 4        # control steps between support checks
 SUPPORT_GAP = 0.15        # m: no ground within this below the double's standing feet means it falls
+COM_OUTSIDE = 0.25        # m: the centre of mass this much further outside the feet than the capture's ...
+COM_OUTSIDE_TIME = 0.25   # s: ... for this long, while the root holds it, is a lost footing
 YIELD_LIMB_FORCE_G = 0.05  # contact force on a limb (body weights) that makes its joints give
 YIELD_LIMB = 0.2      # their strength right after the hardest blow
 YIELD_FULL_G = 2.0    # contact force (body weights) that takes a limb down to YIELD_LIMB; lighter ones less
@@ -305,6 +308,9 @@ class Simulation:
         # Where the capture stands, every run: the feet carry the weight, and support is watched.
         self.stance = humanoid.stance
         self._ref_support = self.stance.stance
+        self._com_outside = self.stance.com_outside().tolist()
+        self._root_body = int(humanoid.body_ids[0])
+        self._com_out_steps = 0  # control steps the centre of mass has been held out past its feet
         # Read one step at a time: Python lists (a numpy scalar costs more than the arithmetic).
         self._share_list = self.stance.share.tolist()
         self._share_any = self.stance.share.any(axis=1).tolist()
@@ -922,6 +928,28 @@ class Simulation:
             out.append((j, quat.from_two_vectors(along, local)))
         return out
 
+    def _lost_footing(self, k: int) -> str | None:
+        """Why the double has lost its footing where the capture stands (None: it has not).
+
+        Its centre of mass has stayed COM_OUTSIDE_TIME more than COM_OUTSIDE further outside its feet than
+        the capture's lies outside the capture's, the feet being those the capture stands on (a walk leans out
+        of its support by a fraction of a stride; a trip far more). Feet that touch nothing are
+        ``_unsupported``'s.
+        """
+        if not self._ref_support[k].any() or not self._feet_on or k < SETTLE_IN_STEPS:
+            return None
+        # The double's feet where the capture stands on them (contact timing differs by a few hundredths of a
+        # second at every heel strike; where the feet are does not).
+        standing = self.stance.standing_sides(set(np.flatnonzero(self._ref_support[k]).tolist()))
+        feet = self._geom_xpos[self._foot_geoms[standing], :2]
+        beyond = outside_support(self.data.subtree_com[self._root_body, :2], feet) - self._com_outside[k]
+        # Held there, not only passing through: a figure the hand has just taken back after a shove is still
+        # leaning out as the hand brings it back over its feet.
+        self._com_out_steps = self._com_out_steps + SUPPORT_EVERY if beyond > COM_OUTSIDE else 0
+        if self._com_out_steps * self.ref.dt >= COM_OUTSIDE_TIME:
+            return "the centre of mass left the feet"
+        return None
+
     def _unsupported(self) -> bool:
         """The capture stands on a foot here, but below the double's feet there is nothing near."""
         stance = self._ref_support[min(self.k, len(self._ref_support) - 1)]
@@ -1060,8 +1088,11 @@ class Simulation:
                 if not rel.released and self._near_glitch[k_ref]:
                     pass  # the capture itself jumps here: a miss is the capture's, not the world winning
                 elif not rel.released:
+                    lost = self._lost_footing(k_ref)
                     if self._unsupported():
                         rel.release(k, "the ground under the feet is gone")
+                    elif lost is not None:
+                        rel.release(k, lost)
                     elif off > distance or tilt > max_tilt:
                         rel.release(k, "pushed too far off the capture")
                 else:

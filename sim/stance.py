@@ -6,6 +6,7 @@ still has its stance phases; the stance floor height per step is what the simula
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -30,6 +31,27 @@ class CaptureStance:
     floor: np.ndarray    # (K+1,) height of the floor the capture stands on
     speed: np.ndarray | None = None  # (K+1, F) each foot geom's speed over the ground, m/s
     xy: np.ndarray | None = None     # (K+1, F, 2) each foot geom's centre on the ground
+    com: np.ndarray | None = None    # (K+1, 2) the body's centre of mass on the ground
+    sides: np.ndarray | None = None  # (F,) 0 for a left foot geom, 1 for a right one
+
+    def standing_sides(self, feet: set) -> np.ndarray:
+        """(F,) bool: every foot geom of a side that has one of ``feet`` (foot geom indices) down."""
+        sides = self.sides if self.sides is not None else np.zeros(self.stance.shape[1], dtype=int)
+        down = {int(sides[i]) for i in feet}
+        return np.isin(sides, list(down))
+
+    def com_outside(self) -> np.ndarray:
+        """(K+1,) how far (m) the capture's centre of mass lies outside its standing feet (0 inside or
+        with no foot down): a walk leans out of its support by a fraction of a stride, and so may the double.
+
+        A standing foot counts whole (its heel and toe geoms), as does the double's (``standing_sides``)."""
+        out = np.zeros(len(self.stance))
+        if self.com is None or self.xy is None:
+            return out
+        for k in np.flatnonzero(self.stance.any(axis=1)):
+            whole = self.standing_sides(set(np.flatnonzero(self.stance[k]).tolist()))
+            out[k] = outside_support(self.com[k], self.xy[k][whole])
+        return out
 
     def grip(self, friction: float) -> np.ndarray:
         """(K+1, F) friction per foot geom: full where the captured foot is planted, low where it slides.
@@ -111,7 +133,56 @@ def stance_from_soles(sole: np.ndarray, xy: np.ndarray, com: np.ndarray, dt: flo
     stance = (sole - ground[:, None] < STANCE_HEIGHT) & (speed < STANCE_SPEED)
     floor = _stance_floor(sole, stance, ground)
     share = _shares(stance, xy, com, sides if sides is not None else np.zeros(F, dtype=int), dt)
-    return CaptureStance(stance, share, sole, floor, speed, xy)
+    return CaptureStance(stance, share, sole, floor, speed, xy, com, sides)
+
+
+def outside_support(point, feet) -> float:
+    """Distance (m) of a ground point outside the convex hull of the standing feet's centres (0 inside).
+
+    Args:
+        point: (2,) the centre of mass on the ground.
+        feet: (n, 2) the standing foot geoms' centres on the ground (a foot box and its toe box make a sole).
+
+    Returns:
+        0 inside the hull (or on it), else the distance to its nearest edge or corner.
+    """
+    pts = np.asarray(feet, dtype=float).reshape(-1, 2)
+    if not len(pts):
+        return math.inf
+    p = np.asarray(point, dtype=float)
+    hull = _hull(pts)
+    if len(hull) >= 3:
+        edges = np.roll(hull, -1, axis=0) - hull
+        rel = p - hull
+        if (edges[:, 0] * rel[:, 1] - edges[:, 1] * rel[:, 0] >= 0.0).all():  # left of every ccw edge
+            return 0.0
+    best = math.inf
+    for i in range(len(hull)):
+        a, b = hull[i], hull[(i + 1) % len(hull)]
+        ab = b - a
+        t = 0.0 if not ab.any() else min(1.0, max(0.0, float((p - a) @ ab / (ab @ ab))))
+        best = min(best, float(np.hypot(*(p - a - t * ab))))
+    return best
+
+
+def _hull(pts: np.ndarray) -> np.ndarray:
+    """Convex hull of a few 2D points, counter-clockwise (Andrew's monotone chain)."""
+    pts = np.unique(pts, axis=0)
+    if len(pts) <= 2:
+        return pts
+
+    def cross(o, a, b):
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+    lower, upper = [], []
+    for q in pts:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], q) <= 0:
+            lower.pop()
+        lower.append(q)
+    for q in pts[::-1]:
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], q) <= 0:
+            upper.pop()
+        upper.append(q)
+    return np.array(lower[:-1] + upper[:-1])
 
 
 def _stance_floor(sole: np.ndarray, stance: np.ndarray, ground: np.ndarray) -> np.ndarray:

@@ -45,3 +45,26 @@ def test_a_shove_releases_where_the_key_says(tough_at_hit):
     by_impulse = [r for r in run.result.releases if "impulse" in r[2]]
     print(f"keyed {'tough' if tough_at_hit else 'soft'} at the hit: {run.result.releases}")
     assert bool(by_impulse) != tough_at_hit
+
+
+def test_outside_support_of_the_feet():
+    from stunt_double.sim.stance import outside_support
+    sole = [(0.0, 0.0), (0.25, 0.0), (0.0, 0.3), (0.25, 0.3)]  # two feet, heel and toe each
+    assert outside_support((0.1, 0.15), sole) == 0.0
+    assert outside_support((0.1, 0.5), sole) == pytest.approx(0.2)
+    assert outside_support((-0.3, -0.4), sole) == pytest.approx(0.5)
+    assert outside_support((0.1, 0.2), [(0.0, 0.0), (0.0, 0.2)]) == pytest.approx(0.1)  # one foot: its line
+    assert outside_support((0.3, 0.4), [(0.0, 0.0)]) == pytest.approx(0.5)
+    assert outside_support((0.0, 0.0), []) == math.inf
+
+
+def test_unperturbed_walks_keep_the_centre_of_mass_over_the_feet():
+    """A walk leans out of its support by a fraction of a stride: the double as much as the capture, so
+    the lost-footing release stays quiet (its bar is COM_OUTSIDE beyond the capture's own lean)."""
+    from stunt_double.sim import simulation
+    for motion in ("walk", "run"):
+        cap = clip_capture(motion, "unity", duration=4.0)
+        run = pipeline.simulate(*cap.args(), sim.SimSettings())
+        print(f"{motion}: releases {run.result.releases}")
+        assert not any("centre of mass" in r[2] for r in run.result.releases)
+    assert simulation.COM_OUTSIDE >= 0.1
