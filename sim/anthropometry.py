@@ -19,6 +19,15 @@ REFERENCE_HEIGHT = 1.75
 
 @dataclass(frozen=True)
 class SegmentSpec:
+    """One segment kind's share of the body, its capsule size, strength and range, for the reference figure.
+
+    Attributes:
+        mass_pool: the ``MASS_POOLS`` key whose mass fraction the bones of this kind share.
+        radius: capsule radius for a 1.75 m figure, m.
+        torque_limit: joint torque limit for a 70 kg figure, N*m.
+        range_deg: ball-joint cone half-angle from the rest pose, degrees.
+    """
+
     mass_pool: str        # bones of one pool share its mass fraction
     radius: float         # capsule radius for a 1.75 m figure, metres
     torque_limit: float   # N*m for a 70 kg figure

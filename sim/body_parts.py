@@ -47,6 +47,13 @@ _KEYWORDS: tuple[tuple[str, str], ...] = (
 
 @dataclass(frozen=True)
 class BonePart:
+    """What a bone is: its segment kind and its side.
+
+    Attributes:
+        segment: one of ``SEGMENTS``.
+        side: ``"L"``, ``"R"`` or ``""`` (on the midline, or unknown).
+    """
+
     segment: str   # one of SEGMENTS
     side: str      # "L", "R" or ""
 
@@ -69,7 +76,15 @@ def _tokens(name: str) -> list[str]:
 
 
 def parse_name(name: str) -> tuple[str | None, str, int | None]:
-    """(segment or None, side, trailing number) from a bone name alone."""
+    """(segment or None, side, trailing number) from a bone name alone.
+
+    Args:
+        name: the bone's name, e.g. ``"mixamorig:LeftForeArm"`` or ``"DEF-spine.003"``.
+
+    Returns:
+        ``(segment, side, number)``: one of ``SEGMENTS`` or None when no keyword matches; ``"L"``, ``"R"``
+        or ``""``; the name's last number (``3`` for ``spine.003``) or None.
+    """
     tokens = _tokens(name)
     while tokens and tokens[0] in _PREFIXES and len(tokens) > 1:
         tokens = tokens[1:]
@@ -105,7 +120,14 @@ def parse_name(name: str) -> tuple[str | None, str, int | None]:
 
 
 def name_segment(name: str) -> str | None:
-    """The segment a bone's name alone gives (Rigify's numbered spine included), or None."""
+    """The segment a bone's name alone gives (Rigify's numbered spine included), or None.
+
+    Args:
+        name: the bone's name.
+
+    Returns:
+        One of ``SEGMENTS``, or None when the name says nothing.
+    """
     return _rigify_spine(name, parse_name(name))
 
 
@@ -122,6 +144,15 @@ def recognise(names: tuple[str, ...], parents: np.ndarray, heads: np.ndarray) ->
 
     ``heads`` are world positions in a representative (captured) pose; the
     topology fallback uses them to tell up from down and left from right.
+
+    Args:
+        names: (n,) bone names, parents first.
+        parents: (n,) parent index per bone, -1 for the root (bone 0).
+        heads: (n, 3) bone heads, world, m.
+
+    Returns:
+        One part per bone, in bone order; the root is always the pelvis, and unrecognised bones are
+        ``"other"``.
     """
     n = len(names)
     parsed = [parse_name(nm) for nm in names]
@@ -263,7 +294,19 @@ def _arm_labels(n: int) -> list[str]:
 
 
 def bone_groups(parts: list[BonePart], names: tuple[str, ...], overrides: dict[str, str] | None = None) -> list[str]:
-    """Each bone's body-part group (GROUPS): its recognised part's, with the user's assignments on top."""
+    """Each bone's body-part group (GROUPS): its recognised part's, with the user's assignments on top.
+
+    Args:
+        parts: (n,) the recognised part of each bone (``recognise``).
+        names: (n,) the bone names, in the same order.
+        overrides: bone name -> group (one of ``GROUPS``); names of bones not simulated are ignored.
+
+    Returns:
+        (n,) one of ``GROUPS`` per bone.
+
+    Raises:
+        InvalidSetting: an override names a group outside ``GROUPS``.
+    """
     groups = [p.group for p in parts]
     index = {n: i for i, n in enumerate(names)}
     for bone, group in (overrides or {}).items():

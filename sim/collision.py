@@ -15,12 +15,31 @@ MAX_CHARACTERS = 29
 
 
 def character_bits(index: int, count: int) -> tuple[int, int]:
+    """Collision bits of one figure's geoms: it touches the world, the props and the other figures.
+
+    Args:
+        index: the figure's index in the scene, 0-based (below ``MAX_CHARACTERS``).
+        count: how many figures the scene holds.
+
+    Returns:
+        ``(contype, conaffinity)`` for the figure's geoms.
+    """
     all_chars = sum(1 << (FIRST_CHARACTER_BIT + i) for i in range(count))
     own = 1 << (FIRST_CHARACTER_BIT + index)
     return own, WORLD_BIT | PROP_BIT | (all_chars & ~own)
 
 
 def world_bits(count: int, dynamic: bool) -> tuple[int, int]:
+    """Collision bits of a world geom: the floor, a static or kinematic collider, or a dynamic prop.
+
+    Args:
+        count: how many figures the scene holds.
+        dynamic: a dynamic prop (touches the world, the props and every figure) rather than a static or
+            kinematic collider (touches the props and the figures, not the rest of the world).
+
+    Returns:
+        ``(contype, conaffinity)`` for the geom.
+    """
     all_chars = sum(1 << (FIRST_CHARACTER_BIT + i) for i in range(count))
     if dynamic:
         return PROP_BIT, WORLD_BIT | PROP_BIT | all_chars

@@ -23,13 +23,21 @@ def _warning(message: str) -> None:
 
 
 def route_warnings():
-    """Send MuJoCo's warnings to ``log``; returns the handler it replaced (for ``restore_warnings``)."""
+    """Send MuJoCo's warnings to ``log``; returns the handler it replaced (for ``restore_warnings``).
+
+    Returns:
+        MuJoCo's previous warning handler.
+    """
     previous = mujoco.get_mju_user_warning()
     mujoco.set_mju_user_warning(_warning)
     return previous
 
 
 def restore_warnings(previous) -> None:
-    """Undo ``route_warnings`` unless someone else has taken MuJoCo's warnings since."""
+    """Undo ``route_warnings`` unless someone else has taken MuJoCo's warnings since.
+
+    Args:
+        previous: the handler ``route_warnings`` returned.
+    """
     if mujoco.get_mju_user_warning() is _warning:
         mujoco.set_mju_user_warning(previous)

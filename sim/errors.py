@@ -25,11 +25,32 @@ class InvalidSetting(StuntDoubleError):
 
     @classmethod
     def choice(cls, name: str, value: object, valid: Iterable[str]) -> InvalidSetting:
+        """The error for a value outside a set of choices.
+
+        Args:
+            name: what the setting is called in the message.
+            value: the rejected value.
+            valid: the accepted values, listed in the message.
+
+        Returns:
+            The error, to raise.
+        """
         names = ", ".join(repr(v) for v in valid)
         return cls(f"{name}={value!r} is not valid; choose one of {names}")
 
     @classmethod
     def bounds(cls, name: str, value: float, low: float, high: float) -> InvalidSetting:
+        """The error for a number outside its range.
+
+        Args:
+            name: what the setting is called in the message.
+            value: the rejected value.
+            low: the lowest valid value (inclusive).
+            high: the highest valid value (inclusive).
+
+        Returns:
+            The error, to raise.
+        """
         return cls(f"{name}={value!r} is out of range; it must lie in [{low}, {high}]")
 
 

@@ -34,6 +34,25 @@ CONTACT_SOLREF = [0.01, 1.0]  # stiffer than MuJoCo's 0.02 s so landings sink mi
 
 @dataclass
 class Humanoid:
+    """One figure in a compiled model: where its bones, joints and actuators sit, and its body.
+
+    Index arrays point into ``model`` (a scene's model when several figures share it). Fields not
+    commented below:
+
+    Attributes:
+        spec: the spec the model was compiled from.
+        model: the compiled model.
+        skeleton: the simulated bones.
+        parts: (n,) what each bone is, recognised from names and topology.
+        foot_geoms: MuJoCo geoms of the soles (foot and toe bones).
+        floor_geom: the floor plane's geom, -1 with no floor.
+        floor_height: the floor's z, m (0 unless it stands at the capture's floor).
+        figure_height: the figure's captured height plus the head's top, m.
+        substeps: physics steps per control step.
+        control_dt: the control step, s.
+        stats: spare slot for diagnostics (nothing in ``sim`` fills it).
+    """
+
     spec: mujoco.MjSpec
     model: mujoco.MjModel
     skeleton: Skeleton
@@ -62,9 +81,15 @@ class Humanoid:
 
     @property
     def total_mass(self) -> float:
+        """The figure's mass, kg."""
         return float(self.masses.sum())
 
     def to_xml(self) -> str:
+        """The spec as MJCF.
+
+        Returns:
+            The MJCF XML text of the whole model.
+        """
         return self.spec.to_xml()
 
     def body_shapes(self, model: mujoco.MjModel | None = None) -> dict[str, dict[str, list]]:
@@ -96,6 +121,13 @@ def figure_height(skeleton: Skeleton, world_heads: np.ndarray) -> float:
 
     The rest pose can be anything (Bandai's lies along X), so it is measured
     on the capture; upright frames give the standing height.
+
+    Args:
+        skeleton: the bones (unused: the capture alone decides).
+        world_heads: (F, n, 3) captured bone heads, world, m.
+
+    Returns:
+        The largest head-to-head extent along x, y or z in any frame, m (no head top added).
     """
     return float(np.max(np.ptp(world_heads, axis=1)))
 
@@ -116,6 +148,15 @@ class CharacterModelInput:
 
 
 def new_spec(control_dt: float, substeps: int) -> mujoco.MjSpec:
+    """An empty scene spec with the physics options every model uses (implicitfast, elliptic cones, a light).
+
+    Args:
+        control_dt: the control step, s.
+        substeps: physics steps per control step; the timestep is ``control_dt / substeps``.
+
+    Returns:
+        The spec, angles in radians.
+    """
     spec = mujoco.MjSpec()
     spec.modelname = "stunt_double"
     spec.compiler.degree = False
@@ -132,7 +173,24 @@ def build_humanoid(skeleton: Skeleton, world_rot: np.ndarray, world_heads: np.nd
                    joint_quats: np.ndarray, root_qpos: np.ndarray, *, body_mass: float = 70.0,
                    control_dt: float = 0.01, substeps: int = 4, friction: float = 1.0,
                    part_overrides: dict[str, str] | None = None, limb_collisions: str = "NONE") -> Humanoid:
-    """One figure on its capture's floor (see ``build_scene`` for several, with props)."""
+    """One figure on its capture's floor (see ``build_scene`` for several, with props).
+
+    Args:
+        skeleton: the bones to simulate.
+        world_rot: (F, n, 3, 3) captured bone rotations at scene rate, world.
+        world_heads: (F, n, 3) captured bone heads at scene rate, world, m.
+        joint_quats: (K+1, n-1, 4) rest-relative joint rotations at control rate (``Reference.joint_quats``).
+        root_qpos: (K+1, 7) root position (m) and quaternion per control step.
+        body_mass: the figure's mass, kg.
+        control_dt: the control step, s.
+        substeps: physics steps per control step.
+        friction: sliding friction coefficient of the figure's geoms and the floor.
+        part_overrides: bone name -> body-part group, on top of the recognised ones.
+        limb_collisions: self-collision pairs, ``"NONE"``, ``"LEGS"`` or ``"LIMBS"``.
+
+    Returns:
+        The figure, its model compiled.
+    """
     inp = CharacterModelInput(skeleton, world_rot, world_heads, joint_quats, root_qpos, body_mass, friction,
                               part_overrides, limb_collisions)
     return build_scene([inp], control_dt=control_dt, substeps=substeps)[0][0]
@@ -145,6 +203,20 @@ def build_scene(characters: list[CharacterModelInput], colliders=(), *, control_
     ``ground``: "CAPTURE" puts the plane at the first figure's capture floor
     (the lowest point of its foot geometry over the clip), "ZERO" at z = 0,
     "NONE" leaves only the colliders.
+
+    Args:
+        characters: the figures, 1 to ``MAX_CHARACTERS``; with several, their names get ``c<i>_`` prefixes.
+        colliders: ``world.Collider`` objects: static, kinematic or dynamic props.
+        control_dt: the control step, s.
+        substeps: physics steps per control step.
+        ground: ``"CAPTURE"``, ``"ZERO"`` or ``"NONE"``.
+
+    Returns:
+        ``(humanoids, world)``: one ``Humanoid`` per character, in order, all on one compiled model, and the
+        resolved ``world.World`` of the colliders.
+
+    Raises:
+        InvalidSetting: no characters, too many, or an unknown ``ground``.
     """
     if not characters:
         raise InvalidSetting("a simulation needs at least one character")
@@ -360,7 +432,15 @@ def _mean_quats(q: np.ndarray) -> np.ndarray:
 
 
 def joint_qpos_from_rest_relative(h: Humanoid, q_rest_relative: np.ndarray) -> np.ndarray:
-    """Ball-joint quaternions from rotations relative to the rest pose."""
+    """Ball-joint quaternions from rotations relative to the rest pose.
+
+    Args:
+        h: the figure.
+        q_rest_relative: (..., n-1, 4) rotations relative to each bone's rest frame, w first.
+
+    Returns:
+        (..., n-1, 4) ball-joint qpos, measured from ``h.joint_zero``.
+    """
     return quat.mul(quat.conj(h.joint_zero), q_rest_relative)
 
 
@@ -562,7 +642,18 @@ def _floor_height(model: mujoco.MjModel, p: _Pending, stance: CaptureStance) -> 
 
 def trajectory_qpos(model: mujoco.MjModel, root_qpos: np.ndarray, joint_qpos: np.ndarray,
                     root: np.ndarray, joints: np.ndarray) -> np.ndarray:
-    """Full qpos rows (K, nq) of one figure's trajectory, the rest of the model at qpos0."""
+    """Full qpos rows (K, nq) of one figure's trajectory, the rest of the model at qpos0.
+
+    Args:
+        model: the compiled model.
+        root_qpos: (7,) qpos indices of the figure's free joint.
+        joint_qpos: (n-1, 4) qpos indices of its ball joints.
+        root: (K, 7) root position (m) and quaternion per row.
+        joints: (K, n-1, 4) ball-joint quaternions per row.
+
+    Returns:
+        (K, nq) qpos rows.
+    """
     rows = np.repeat(model.qpos0[None], len(root), axis=0)
     rows[:, root_qpos] = root
     rows[:, joint_qpos] = joints
@@ -570,7 +661,16 @@ def trajectory_qpos(model: mujoco.MjModel, root_qpos: np.ndarray, joint_qpos: np
 
 
 def geom_bottoms_along(model: mujoco.MjModel, qpos_rows: np.ndarray, geoms) -> np.ndarray:
-    """Lowest world z of ``geoms`` at every qpos row, (K, len(geoms))."""
+    """Lowest world z of ``geoms`` at every qpos row, (K, len(geoms)).
+
+    Args:
+        model: the compiled model.
+        qpos_rows: (K, nq) full qpos rows.
+        geoms: geom ids (boxes, capsules or spheres).
+
+    Returns:
+        (K, len(geoms)) lowest z of each geom per row, world, m.
+    """
     data = mujoco.MjData(model)
     geoms = np.asarray(geoms, dtype=int)
     out = np.empty((len(qpos_rows), len(geoms)))
@@ -593,7 +693,7 @@ def geom_bottoms_posed(model: mujoco.MjModel, body_ids: np.ndarray, body_pos: np
         geoms: the geoms (boxes, capsules or spheres) on those bodies.
 
     Returns:
-        The bottoms, the same as MuJoCo's geom poses give at those body poses.
+        (K, len(geoms)) the bottoms, world, m, the same as MuJoCo's geom poses give at those body poses.
     """
     geoms = np.asarray(geoms, dtype=int)
     column = {int(b): i for i, b in enumerate(np.asarray(body_ids).tolist())}

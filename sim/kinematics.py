@@ -15,6 +15,16 @@ def forward(skeleton: Skeleton, root_pos: np.ndarray, root_quat: np.ndarray,
     within its parent (``Reference.joint_quats`` before any joint zero), so
     bones keep their rest offsets: per-joint translation channels of a
     capture are not part of the result.
+
+    Args:
+        skeleton: the bones, with their rest frames and heads.
+        root_pos: (T, 3) root bone head, world, m.
+        root_quat: (T, 4) root bone's world rotation, w first.
+        joint_quats: (T, n-1, 4) each non-root bone's rotation relative to its rest frame, w first.
+
+    Returns:
+        ``(world, pos)``: (T, n, 3, 3) world bone rotations (bone axes as columns) and (T, n, 3) bone
+        heads, world, m.
     """
     rest, heads, parents = skeleton.rest_rotations, skeleton.heads, skeleton.parents
     T, n = len(root_pos), len(skeleton)

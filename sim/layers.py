@@ -24,6 +24,17 @@ from .skeleton import Skeleton
 
 @dataclass(frozen=True)
 class ControllerLayer:
+    """One captured motion driving part of the figure, with a weight per control step.
+
+    Attributes:
+        name: the layer's name, for messages.
+        reference: rest-relative targets over the range, at control rate.
+        weight: (K+1,) weight per control step, >= 0.
+        joint_mask: (n-1,) bool, the ball joints (bones 1..n-1) this layer drives.
+        drives_root: whether it drives the root's position and orientation.
+        gain_scale: strength multiplier for what it drives, 0..10.
+    """
+
     name: str
     reference: Reference        # rest-relative targets over the range, at control rate
     weight: np.ndarray          # (K+1,) >= 0, animatable
@@ -34,6 +45,14 @@ class ControllerLayer:
 
 @dataclass(frozen=True)
 class MixedTargets:
+    """A layer stack mixed into one set of targets.
+
+    Attributes:
+        reference: the mixed targets (the first layer's own when there is one layer).
+        joint_gain: (K+1, n-1) strength multipliers per ball joint, None when all are 1.
+        root_gain: (K+1,) root strength multipliers, None when all are 1.
+    """
+
     reference: Reference
     joint_gain: np.ndarray | None   # (K+1, n-1) strength multipliers, None = all 1
     root_gain: np.ndarray | None    # (K+1,)
@@ -44,6 +63,16 @@ def mix_weights(layers: list[ControllerLayer], frames: np.ndarray) -> tuple[np.n
 
     A joint no layer's mask covers follows every layer by its plain weight,
     so a mask never leaves part of the body without a target.
+
+    Args:
+        layers: the stack (L layers, K+1 weights each).
+        frames: (K+1,) scene frame of each control step, for the error message.
+
+    Returns:
+        ``(joint, root)``: (L, K+1, n-1) and (L, K+1) weights, each summing to 1 over the layers.
+
+    Raises:
+        InvalidSetting: every layer has weight 0 at some step.
     """
     weight = np.stack([np.asarray(l.weight, dtype=float) for l in layers])          # (L, K+1)
     dead = np.flatnonzero(weight.sum(axis=0) <= 0.0)
@@ -65,6 +94,13 @@ def weighted_mean(q: np.ndarray, w: np.ndarray) -> np.ndarray:
     Exactly the dominant quaternion where only one weight is positive, the
     slerp where two are, the eigenvector mean beyond; the sign follows the
     dominant layer.
+
+    Args:
+        q: (L, ..., 4) unit quaternions, w first.
+        w: (L, ...) weights, >= 0, summing to 1 over L.
+
+    Returns:
+        (..., 4) unit quaternions.
     """
     q = np.asarray(q, dtype=float)
     w = np.asarray(w, dtype=float)
@@ -89,7 +125,19 @@ def weighted_mean(q: np.ndarray, w: np.ndarray) -> np.ndarray:
 
 
 def mix_layers(skeleton: Skeleton, layers: list[ControllerLayer]) -> MixedTargets:
-    """One set of targets (and gain multipliers) for the simulation from a layer stack."""
+    """One set of targets (and gain multipliers) for the simulation from a layer stack.
+
+    Args:
+        skeleton: the figure's bones.
+        layers: the stack, at least one; all on the first layer's control steps (same K and dt).
+
+    Returns:
+        The mixed targets; velocities and heads are those of the mixture itself (by forward kinematics),
+        and its ``world_rot``/``world_heads`` are then at control rate.
+
+    Raises:
+        InvalidSetting: an empty stack, or a layer whose steps, weights, mask or gain scale do not fit.
+    """
     if not layers:
         raise InvalidSetting("a controller stack needs at least one layer")
     base = layers[0].reference
@@ -134,6 +182,16 @@ def mix_layers(skeleton: Skeleton, layers: list[ControllerLayer]) -> MixedTarget
 
 def joint_mask_from_groups(groups: list[str], parts: set[str] | frozenset[str],
                            bones: set[str] | frozenset[str] = frozenset(), names: tuple[str, ...] = ()) -> np.ndarray:
-    """Ball joints (bones 1..n-1) whose body part is in ``parts`` or whose bone is in ``bones``."""
+    """Ball joints (bones 1..n-1) whose body part is in ``parts`` or whose bone is in ``bones``.
+
+    Args:
+        groups: (n,) each bone's body-part group (``body_parts.bone_groups``), the root's included.
+        parts: the groups to drive.
+        bones: bone names to drive whatever their group (needs ``names``).
+        names: (n,) the bone names, in the same order as ``groups``.
+
+    Returns:
+        (n-1,) bool, one per ball joint.
+    """
     return np.array([g in parts or (bool(names) and names[i] in bones)
                      for i, g in enumerate(groups)][1:], dtype=bool)

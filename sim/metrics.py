@@ -14,6 +14,13 @@ GLITCH_MARGIN = 0.5  # seconds around a capture glitch that the clean maximum sk
 
 @dataclass(frozen=True)
 class TrackingReport:
+    """How closely a run followed its capture: bone-head errors, foot penetration, root heights.
+
+    Errors are measured between the blend windows (``window``); ``per_step`` covers every step.
+    ``root_height_start`` and ``root_height_end`` are the root's height above the figure's floor at the
+    first and last step of the range, m.
+    """
+
     mean_error: float        # metres, over bones and steps in the window
     max_error: float
     per_step: np.ndarray     # (K+1,) mean over bones
@@ -26,6 +33,12 @@ class TrackingReport:
     max_error_clean: float           # max error away from glitches (GLITCH_MARGIN seconds)
 
     def summary(self) -> str:
+        """One line for the user.
+
+        Returns:
+            Mean and max error and the deepest foot, in mm, plus the capture's glitch frames (the first five)
+            and the figures away from them when it has any.
+        """
         text = (f"tracking error mean {self.mean_error * 1000:.1f} mm, max {self.max_error * 1000:.1f} mm; "
                 f"deepest foot {self.foot_penetration * 1000:.1f} mm below the floor")
         if len(self.glitch_frames):
@@ -48,6 +61,7 @@ def tracking_report(humanoid: Humanoid, reference: Reference, result: SimResult,
         skip_start_frames: the blend-in, not measured.
         skip_end_frames: the blend-out, not measured.
         floor_heights: (K+1,) the floor's height per step where it follows the capture's stance.
+
     Returns:
         The report.
     """

@@ -52,7 +52,14 @@ REFERENCE_ERROR = 0.1  # rad (or m): the error at which ADAPT_RATE applies
 
 
 def omega_for(settling_time: np.ndarray | float) -> np.ndarray:
-    """Natural frequency of a critically damped model settling (2 %) in ``settling_time``."""
+    """Natural frequency of a critically damped model settling (2 %) in ``settling_time``.
+
+    Args:
+        settling_time: the 2 % settling time, s, scalar or array (> 0).
+
+    Returns:
+        w, rad/s, the shape of ``settling_time``.
+    """
     return SETTLE_2PCT / np.asarray(settling_time, dtype=float)
 
 
@@ -60,6 +67,15 @@ def propagate(err: np.ndarray, derr: np.ndarray, omega: np.ndarray, dt: float) -
     """Exact step of e'' + 2 w e' + w^2 e = 0 over dt (stable for any w dt).
 
     ``omega`` broadcasts against the leading axes of ``err``.
+
+    Args:
+        err: (n, ...) model error e at the start of the step.
+        derr: (n, ...) its rate e'.
+        omega: (n,) or scalar natural frequency w, rad/s.
+        dt: the step, s.
+
+    Returns:
+        ``(err, derr)``: e and e' at the end of the step, shaped like ``err``.
     """
     w = np.asarray(omega, dtype=float)
     while w.ndim < err.ndim:
@@ -75,6 +91,14 @@ def transition(omega: np.ndarray, dt: float, acceleration: bool = False) -> np.n
     """``propagate`` as matrices: (n, 2, 2) taking each row's [e; e'] over dt, in one matmul.
 
     With ``acceleration`` a third output row gives e'' at the end of the step: (n, 3, 2).
+
+    Args:
+        omega: (n,) natural frequencies w, rad/s.
+        dt: the step, s.
+        acceleration: add the e'' row.
+
+    Returns:
+        (n, 2, 2), or (n, 3, 2) with ``acceleration``: ``out[i] @ [e, e']`` is row i's [e, e'(, e'')] after dt.
     """
     w = np.asarray(omega, dtype=float)
     decay = np.exp(-w * dt)
@@ -88,6 +112,16 @@ def transition(omega: np.ndarray, dt: float, acceleration: bool = False) -> np.n
 
 
 def model_acceleration(err: np.ndarray, derr: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """The reference model's e'' = -2 w e' - w^2 e.
+
+    Args:
+        err: (n, ...) model error e.
+        derr: (n, ...) its rate e'.
+        omega: (n,) or scalar natural frequency w, rad/s; broadcasts against the leading axes.
+
+    Returns:
+        e'', shaped like ``err``.
+    """
     w = np.asarray(omega, dtype=float)
     while w.ndim < err.ndim:
         w = w[..., None]
@@ -115,14 +149,34 @@ class AdaptiveServo:
         self._omega, self._dt = None, None  # the frequencies and step the constants in ``update`` belong to
 
     def gains(self, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """PD gains from the current inertia estimates.
+
+        Args:
+            omega: (n,) natural frequency per servo, rad/s.
+
+        Returns:
+            ``(kp, kv)``: (n,) I^ w^2 and 2 I^ w (N*m/rad and N*m*s/rad for a joint, N/m and N*s/m for
+            a translation).
+        """
         return self.inertia * omega * omega, 2.0 * self.inertia * omega
 
     def update(self, omega: np.ndarray, e: np.ndarray, de: np.ndarray, v: np.ndarray | None, dt: float,
                active: np.ndarray, extra_acc: np.ndarray | None = None) -> None:
         """One Euler step of the adaptation laws; rows where ``active`` is False hold still.
 
-        ``v`` may be None: it is then formed here, plus ``extra_acc`` if given. ``inertia`` is
-        replaced by a new array (so a caller holding the old one can tell what changed).
+        The drive acceleration v = 2 w e' + w^2 e is formed here, plus ``extra_acc`` if given (the ``v``
+        argument is not read). ``inertia`` is replaced by a new array (so a caller holding the old one can
+        tell what changed).
+
+        Args:
+            omega: (n,) natural frequency per servo, rad/s; the per-row constants are cached while the same
+                array comes back.
+            e: (n, dofs) model-following error, theta_m - theta (rad, or m for a translation).
+            de: (n, dofs) its rate.
+            v: not read (None at the one call site).
+            dt: the time since the last update, s.
+            active: (n,) bool, the rows that adapt.
+            extra_acc: (n, dofs) reference-model acceleration added to v, or None.
         """
         if omega is not self._omega or dt != self._dt:
             # Per-row constants, kept while the same frequencies come back (every step but the recover

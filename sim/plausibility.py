@@ -20,7 +20,15 @@ SMALL_ADULT = 1.2         # m; below this with an adult's mass the unit is suspe
 
 
 def unit_factor(height: float) -> tuple[float, str] | None:
-    """The unit whose metre factor brings ``height`` nearest an adult's, and its name."""
+    """The unit whose metre factor brings ``height`` nearest an adult's, and its name.
+
+    Args:
+        height: the figure's height as read, in file units taken for metres.
+
+    Returns:
+        ``(metres per unit, unit name)`` from ``UNITS``, e.g. ``(0.01, "centimetres")``; None for a height
+        that is not finite and positive.
+    """
     if not np.isfinite(height) or height <= 0:
         return None
     return min(UNITS, key=lambda u: abs(np.log(height * u[0] / ADULT_HEIGHT)))
@@ -28,6 +36,20 @@ def unit_factor(height: float) -> tuple[float, str] | None:
 
 def figure_notes(parts: list[BonePart], parents: np.ndarray, world_heads: np.ndarray, world_rot: np.ndarray,
                  fps: float, height: float, body_mass: float) -> list[str]:
+    """What looks wrong with an imported figure: not a biped, lying on its side, slow motion, a wrong unit.
+
+    Args:
+        parts: (n,) the recognised part of each bone.
+        parents: (n,) parent index per bone (not read by the current checks).
+        world_heads: (F, n, 3) captured bone heads at scene rate, world, m.
+        world_rot: (F, n, 3, 3) captured bone rotations at scene rate, world.
+        fps: the scene's frame rate.
+        height: the figure's height, m (head top included).
+        body_mass: the figure's mass setting, kg.
+
+    Returns:
+        One sentence per suspicion, empty when nothing looks wrong.
+    """
     notes = []
     sides = {(p.segment, p.side) for p in parts}
     legs = [s for s in ("L", "R") if ("thigh", s) in sides or ("shin", s) in sides]

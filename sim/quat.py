@@ -10,10 +10,26 @@ __all__ = [
 
 
 def normalize(q: np.ndarray) -> np.ndarray:
+    """Scale quaternions to unit length.
+
+    Args:
+        q: (..., 4) quaternions, w first, non-zero.
+
+    Returns:
+        (..., 4) unit quaternions, the same rotations.
+    """
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
 def conj(q: np.ndarray) -> np.ndarray:
+    """Conjugate: the inverse rotation of a unit quaternion.
+
+    Args:
+        q: (..., 4) quaternions, w first.
+
+    Returns:
+        (..., 4) ``q`` with x, y, z negated.
+    """
     return q * np.array([1.0, -1.0, -1.0, -1.0])
 
 
@@ -36,18 +52,41 @@ _PRODUCT_FLAT = _PRODUCT.reshape(4, 16).T.copy()  # (16, 4): outer(a, b).ravel()
 
 
 def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product ``a * b``: rotate by ``b``, then by ``a`` (``to_matrix(a) @ to_matrix(b)``).
+
+    Args:
+        a: (..., 4) quaternions, w first.
+        b: (..., 4) quaternions, w first; broadcasts against ``a``.
+
+    Returns:
+        (..., 4) the products, not renormalised.
+    """
     a, b = np.broadcast_arrays(np.asarray(a, dtype=float), np.asarray(b, dtype=float))
     outer = a[..., :, None] * b[..., None, :]
     return outer.reshape(a.shape[:-1] + (16,)) @ _PRODUCT_FLAT
 
 
 def canonical(q: np.ndarray) -> np.ndarray:
-    """The same rotation with w >= 0, so that log() takes the short way."""
+    """The same rotation with w >= 0, so that log() takes the short way.
+
+    Args:
+        q: (..., 4) quaternions, w first.
+
+    Returns:
+        (..., 4) ``q`` or ``-q``, whichever has w >= 0.
+    """
     return np.where(q[..., :1] < 0.0, -q, q)
 
 
 def from_matrix(m: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) to unit quaternions (..., 4)."""
+    """Rotation matrices (..., 3, 3) to unit quaternions (..., 4).
+
+    Args:
+        m: (..., 3, 3) rotation matrices (orthonormal, det +1).
+
+    Returns:
+        (..., 4) unit quaternions, w first, canonical (w >= 0).
+    """
     m = np.asarray(m, dtype=float)
     shape = m.shape[:-2]
     m = m.reshape(-1, 3, 3)
@@ -81,6 +120,14 @@ def from_matrix(m: np.ndarray) -> np.ndarray:
 
 
 def to_matrix(q: np.ndarray) -> np.ndarray:
+    """Quaternions (..., 4) to rotation matrices (..., 3, 3).
+
+    Args:
+        q: (..., 4) quaternions, w first; normalised here, so they need not be unit.
+
+    Returns:
+        (..., 3, 3) rotation matrices; ``R @ v`` rotates ``v`` by ``q``.
+    """
     q = np.asarray(q, dtype=float)
     # Component rows, not (..., 4) rows: each product then streams through memory once.
     w, x, y, z = np.ascontiguousarray(np.moveaxis(q, -1, 0)) / np.sqrt(np.einsum("...i,...i->...", q, q))
@@ -98,7 +145,14 @@ def to_matrix(q: np.ndarray) -> np.ndarray:
 
 
 def log(q: np.ndarray) -> np.ndarray:
-    """Rotation vector (axis * angle) of unit quaternions, shortest arc."""
+    """Rotation vector (axis * angle) of unit quaternions, shortest arc.
+
+    Args:
+        q: (..., 4) unit quaternions, w first.
+
+    Returns:
+        (..., 3) rotation vectors, radians (norm in [0, pi]).
+    """
     q = canonical(q)
     v = q[..., 1:]
     s = np.linalg.norm(v, axis=-1)
@@ -109,7 +163,14 @@ def log(q: np.ndarray) -> np.ndarray:
 
 
 def exp(r: np.ndarray) -> np.ndarray:
-    """Unit quaternion of rotation vectors."""
+    """Unit quaternion of rotation vectors.
+
+    Args:
+        r: (..., 3) rotation vectors (axis * angle), radians.
+
+    Returns:
+        (..., 4) unit quaternions, w first (w >= 0 for angles up to pi).
+    """
     r = np.asarray(r, dtype=float)
     angle = np.linalg.norm(r, axis=-1)
     half = 0.5 * angle
@@ -118,7 +179,16 @@ def exp(r: np.ndarray) -> np.ndarray:
 
 
 def slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray | float) -> np.ndarray:
-    """Spherical interpolation, shortest path; t broadcasts over leading axes."""
+    """Spherical interpolation, shortest path; t broadcasts over leading axes.
+
+    Args:
+        a: (..., 4) unit quaternions at t = 0.
+        b: (..., 4) unit quaternions at t = 1.
+        t: the fraction from ``a`` to ``b``, a scalar or an array over the leading axes.
+
+    Returns:
+        (..., 4) unit quaternions; at t = 1 this is ``b`` or ``-b`` (the hemisphere of ``a``).
+    """
     a, b, t = np.asarray(a, dtype=float), np.asarray(b, dtype=float), np.asarray(t, dtype=float)
     dot = np.einsum("...i,...i->...", a, b)
     sign = np.where(dot < 0.0, -1.0, 1.0)
@@ -133,11 +203,28 @@ def slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray | float) -> np.ndarray:
 
 
 def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate vectors by quaternions.
+
+    Args:
+        q: (..., 4) quaternions, w first (normalised here).
+        v: (..., 3) vectors; broadcasts against ``q``'s leading axes.
+
+    Returns:
+        (..., 3) the rotated vectors.
+    """
     return np.einsum("...ij,...j->...i", to_matrix(q), v)
 
 
 def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Rotation angle (radians) from a to b."""
+    """Rotation angle (radians) from a to b.
+
+    Args:
+        a: (..., 4) quaternions, w first (normalised here).
+        b: (..., 4) quaternions; the sign of either does not matter.
+
+    Returns:
+        (...,) the angle of the rotation taking ``a`` to ``b``, radians in [0, pi].
+    """
     dot = np.abs(np.sum(normalize(a) * normalize(b), axis=-1))
     return 2.0 * np.arccos(np.clip(dot, -1.0, 1.0))
 
@@ -147,6 +234,12 @@ def continuous(q: np.ndarray) -> np.ndarray:
 
     A sample flips when an odd number of sign changes precede it, so the
     running product of the neighbours' dot-product signs says which.
+
+    Args:
+        q: (T, ..., 4) quaternions, time along axis 0.
+
+    Returns:
+        (T, ..., 4) the same rotations, a new array; the first sample keeps its sign.
     """
     q = np.asarray(q, dtype=float)
     if len(q) < 2:
@@ -162,6 +255,7 @@ def from_two_vectors(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     Args:
         a: the direction to turn.
         b: where it should point.
+
     Returns:
         A unit quaternion; for opposite directions, a half turn about an axis normal to ``a``.
     """

@@ -36,13 +36,23 @@ class Reference:
 
     @property
     def steps(self) -> int:
+        """K, the number of control steps (the arrays hold K+1 rows)."""
         return len(self.root_pos) - 1
 
     @property
     def times(self) -> np.ndarray:
+        """(K+1,) time of each control step after ``frame_start``, s."""
         return np.arange(self.steps + 1) * self.dt
 
     def frame_of_step(self, k: int | np.ndarray) -> np.ndarray:
+        """The scene frame of control steps.
+
+        Args:
+            k: a control step or an array of them.
+
+        Returns:
+            Fractional scene frames, the shape of ``k``.
+        """
         return self.frame_start + np.asarray(k) * self.dt * self.fps
 
     def near_glitches(self, seconds: float, steps: np.ndarray | None = None) -> np.ndarray:
@@ -51,6 +61,7 @@ class Reference:
         Args:
             seconds: the margin either side of each glitch frame.
             steps: the control steps asked about; default every one, 0..K.
+
         Returns:
             One flag per step.
         """
@@ -61,13 +72,37 @@ class Reference:
         return near
 
     def qpos(self, k: int) -> np.ndarray:
+        """The target as one figure's MuJoCo qpos.
+
+        Args:
+            k: the control step.
+
+        Returns:
+            (7 + 4 (n-1),) root position (m), root quaternion, then each ball joint's quaternion.
+        """
         return np.concatenate([self.root_pos[k], self.root_quat[k], self.joint_quats[k].ravel()])
 
     def qvel(self, k: int) -> np.ndarray:
+        """The target velocity as one figure's MuJoCo qvel.
+
+        Args:
+            k: the control step.
+
+        Returns:
+            (6 + 3 (n-1),) root linear velocity (world, m/s), root angular velocity (body frame, rad/s),
+            then each ball joint's angular velocity (body frame, rad/s).
+        """
         return np.concatenate([self.root_linvel[k], self.root_angvel[k], self.joint_angvel[k].ravel()])
 
     def with_joint_zero(self, zero: np.ndarray) -> Reference:
-        """The same motion with joint rotations measured from ``zero`` instead of the rest pose."""
+        """The same motion with joint rotations measured from ``zero`` instead of the rest pose.
+
+        Args:
+            zero: (n-1, 4) each ball joint's zero rotation, relative to its rest frame, w first.
+
+        Returns:
+            A copy whose ``joint_quats`` are ``conj(zero) * joint_quats`` (velocities unchanged).
+        """
         return replace(self, joint_quats=quat.mul(quat.conj(zero)[None], self.joint_quats))
 
     @classmethod
@@ -77,6 +112,23 @@ class Reference:
 
         The samples may extend one frame past each end of the range, which
         gives the velocities there central differences.
+
+        Args:
+            skeleton: the bones the samples belong to.
+            frames: (F,) increasing scene frames of the samples, covering the range.
+            fps: scene frames per second.
+            world_rot: (F, n, 3, 3) each bone's world rotation (bone axes as columns).
+            world_heads: (F, n, 3) bone heads, world, m.
+            frame_start: first scene frame of the range.
+            frame_end: last scene frame of the range; K = floor((end - start) / fps / dt).
+            dt: the control step, s.
+
+        Returns:
+            The targets at control steps 0..K.
+
+        Raises:
+            InvalidReference: wrong shapes, non-finite samples, an empty range, samples not covering it,
+                or fps <= 0.
         """
         frames = np.asarray(frames, dtype=float)
         world_rot = np.asarray(world_rot, dtype=float)

@@ -37,10 +37,18 @@ class ReleaseThresholds:
 
     @property
     def automatic(self) -> bool:
+        """The root lets go by itself (mode AUTO)."""
         return self.mode == "AUTO"
 
     def at(self, k: int) -> tuple[float, float, float]:
-        """(impact force N, distance m, tilt rad) at control step ``k`` (the last step's past the range)."""
+        """(impact force N, distance m, tilt rad) at control step ``k`` (the last step's past the range).
+
+        Args:
+            k: the control step, 0-based; steps past the keyed ones read the last row.
+
+        Returns:
+            ``(impact_force, distance, tilt)``: the keyed row, or the constant thresholds when none are keyed.
+        """
         if self.keyed is None:
             return self.impact_force, self.distance, self.tilt
         return self.keyed[min(k, len(self.keyed) - 1)]
@@ -78,7 +86,15 @@ class RootRelease:
             self._released_until = max(self._released_until, hold_off)
 
     def observe(self, k: int, steps: int, supported: bool, upright: bool, near: bool) -> None:
-        """A released figure seen over ``steps`` control steps: re-acquired once it stays good long enough."""
+        """A released figure seen over ``steps`` control steps: re-acquired once it stays good long enough.
+
+        Args:
+            k: the current control step.
+            steps: control steps since the last observation (they count towards ``REACQUIRE_TIME``).
+            supported: the figure stands on something.
+            upright: its root is within ``REACQUIRE_TILT`` of upright.
+            near: its root is near the capture's path.
+        """
         if not self.released:
             return
         if supported and upright and near:
@@ -93,7 +109,12 @@ class RootRelease:
             self._good_steps = 0
 
     def step(self) -> float:
-        """Advance the engagement by one control step; returns it."""
+        """Advance the engagement by one control step; returns it.
+
+        Returns:
+            ``hold`` after the step: decaying towards 0 while released, ramping back to 1 over
+            ``settle_time`` once re-acquired.
+        """
         if self.released:
             if self.hold > 0.0:
                 h = self.hold * math.exp(-self.dt / RELEASE_TIME)
@@ -105,4 +126,5 @@ class RootRelease:
 
     @property
     def release_count(self) -> int:
+        """How many times the root has let go."""
         return sum(1 for _, what, _ in self.events if what == "release")

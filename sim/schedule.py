@@ -10,7 +10,17 @@ from .errors import InvalidSetting
 
 
 def control_frames(frame_start: float, frame_end: float, fps: float, control_rate: float = 100.0) -> np.ndarray:
-    """Scene frames (fractional) of every control step of a range, where animated settings are read."""
+    """Scene frames (fractional) of every control step of a range, where animated settings are read.
+
+    Args:
+        frame_start: the range's first scene frame.
+        frame_end: its last scene frame.
+        fps: scene frames per second.
+        control_rate: control steps per second, Hz.
+
+    Returns:
+        (K+1,) scene frames of steps 0..K, K as in ``Reference.from_samples``.
+    """
     dt = 1.0 / control_rate
     steps = int(np.floor((frame_end - frame_start) / fps / dt + 1e-9))
     return frame_start + np.arange(steps + 1) * dt * fps
@@ -36,10 +46,26 @@ class StrengthSchedule:
     @classmethod
     def constant(cls, steps: int, joint: float = 1.0, root: float = 1.0,
                  parts: tuple[float, ...] = (1.0,) * len(GROUPS)) -> StrengthSchedule:
+        """The same strengths at every step.
+
+        Args:
+            steps: K, the range's control steps.
+            joint: the global strength multiplier.
+            root: the root actuator's own multiplier.
+            parts: one multiplier per body part, in ``GROUPS`` order.
+
+        Returns:
+            A schedule of K+1 rows, without per-joint scales or keyed release thresholds.
+        """
         return cls(np.full(steps + 1, float(joint)), np.full(steps + 1, float(root)),
                    np.tile(np.asarray(parts, dtype=float), (steps + 1, 1)))
 
     def check(self, steps: int) -> None:
+        """Raise ``InvalidSetting`` unless every array has K+1 rows of the right width, finite and >= 0.
+
+        Args:
+            steps: K, the range's control steps.
+        """
         shapes = {"joint": (steps + 1,), "root": (steps + 1,), "parts": (steps + 1, len(GROUPS))}
         for name, shape in shapes.items():
             value = getattr(self, name)
@@ -61,7 +87,15 @@ class StrengthSchedule:
                 raise InvalidSetting("release thresholds (blow, distance, tilt) must be finite and >= 0")
 
     def scaled(self, joints: np.ndarray | None = None, root: np.ndarray | None = None) -> StrengthSchedule:
-        """The same schedule with per-joint (K+1, joints) and root (K+1,) multipliers folded in."""
+        """The same schedule with per-joint (K+1, joints) and root (K+1,) multipliers folded in.
+
+        Args:
+            joints: (K+1, n-1) per-ball-joint multipliers, times any already there; None keeps them.
+            root: (K+1,) root multipliers, times ``root``; None keeps it.
+
+        Returns:
+            A new schedule.
+        """
         if joints is not None:
             joints = np.asarray(joints, dtype=float) if self.joints is None else self.joints * joints
         else:

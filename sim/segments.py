@@ -51,6 +51,16 @@ def segment_ends(heads: np.ndarray, parents: np.ndarray, bone_tails: np.ndarray,
 
     ``bone_tails`` are the rig's own tails, used only for a leaf bone's direction when they agree
     with its parent segment; ``height`` is the figure's standing height.
+
+    Args:
+        heads: (n, 3) bone heads (joints), m.
+        parents: (n,) parent index per bone, -1 for the root.
+        bone_tails: (n, 3) the rig's bone tails, in the frame of ``heads``.
+        parts: (n,) the recognised part of each bone.
+        height: the figure's standing height, m (scales leaf lengths and the coincidence tolerance).
+
+    Returns:
+        (n, 3) segment end per bone, in the frame of ``heads``, m.
     """
     n = len(heads)
     scale = height / REFERENCE_HEIGHT

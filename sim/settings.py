@@ -102,8 +102,16 @@ class SimSettings:
 
     @property
     def control_dt(self) -> float:
+        """The control step, s."""
         return 1.0 / self.control_rate
 
     def recover_steps(self, fps: float) -> int:
-        """Control steps of the recover window at a scene rate of ``fps``."""
+        """Control steps of the recover window at a scene rate of ``fps``.
+
+        Args:
+            fps: scene frames per second.
+
+        Returns:
+            ``recover_frames`` in control steps, rounded.
+        """
         return int(round(self.recover_frames * (1.0 / (fps * self.control_dt))))

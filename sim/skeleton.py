@@ -48,13 +48,29 @@ class Skeleton:
 
     @property
     def lengths(self) -> np.ndarray:
+        """(n,) bone lengths, head to tail, m."""
         return np.linalg.norm(self.tails - self.heads, axis=1)
 
     def children(self, i: int) -> list[int]:
+        """The direct children of bone ``i``.
+
+        Args:
+            i: a bone index.
+
+        Returns:
+            Their bone indices, ascending (empty for a leaf).
+        """
         return [c for c in range(len(self)) if self.parents[c] == i]
 
     def subtree(self, i: int) -> list[int]:
-        """Bone i and all its descendants."""
+        """Bone i and all its descendants.
+
+        Args:
+            i: a bone index.
+
+        Returns:
+            Bone indices, ``i`` first, then the descendants in skeleton (parents-first) order.
+        """
         out = [i]
         for c in range(i + 1, len(self)):
             if self.parents[c] in out:
@@ -62,11 +78,19 @@ class Skeleton:
         return out
 
     def height(self, heads_world: np.ndarray | None = None) -> float:
-        """Extent along world Z of a pose (rest pose by default)."""
+        """Extent along world Z of a pose (rest pose by default).
+
+        Args:
+            heads_world: (m, 3) points of a pose, world, m; None for the rest pose's heads and tails.
+
+        Returns:
+            Highest minus lowest z, m.
+        """
         pts = np.concatenate([self.heads, self.tails]) if heads_world is None else heads_world
         return float(np.ptp(pts[:, 2]))
 
     def check_lengths(self) -> None:
+        """Raise ``InvalidSkeleton`` naming the bones shorter than ``MIN_BONE_LENGTH`` (0.5 mm)."""
         short = [n for n, length in zip(self.names, self.lengths) if length < MIN_BONE_LENGTH]
         if short:
             raise InvalidSkeleton(
@@ -75,7 +99,15 @@ class Skeleton:
             )
 
     def subset(self, keep: list[int]) -> Skeleton:
-        """Bones ``keep`` (sorted), re-parented to their nearest kept ancestor."""
+        """Bones ``keep`` (sorted), re-parented to their nearest kept ancestor.
+
+        Args:
+            keep: indices of the bones to keep, in any order; exactly one of them may lack a kept ancestor
+                (the new root), else the new skeleton raises ``InvalidSkeleton``.
+
+        Returns:
+            A new skeleton of those bones, in ascending index order, with copied arrays.
+        """
         keep = sorted(keep)
         remap = {old: new for new, old in enumerate(keep)}
         parents = []
@@ -94,7 +126,14 @@ class Skeleton:
 
 
 def check_height(height: float) -> None:
-    """Human sizes from 0.3 m (a doll) to 10 m (a giant robot); beyond, the unit is wrong and the hint says which."""
+    """Human sizes from 0.3 m (a doll) to 10 m (a giant robot); beyond, the unit is wrong and the hint says which.
+
+    Args:
+        height: the figure's height, m (scene units read as metres).
+
+    Raises:
+        InvalidSkeleton: the height is not finite or lies outside [MIN_HEIGHT, MAX_HEIGHT].
+    """
     if not np.isfinite(height):
         raise InvalidSkeleton("the figure's size is not a finite number; check the armature's transforms")
     if not MIN_HEIGHT <= height <= MAX_HEIGHT:

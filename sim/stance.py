@@ -37,6 +37,13 @@ class CaptureStance:
         Capture feet skate (turns, pivots on the ball of the foot, marker noise); a double whose feet
         grip the floor there is held back by friction and leaves the capture. Where the capture itself
         slides the foot, the double's foot slides too.
+
+        Args:
+            friction: the figure's full sliding friction coefficient.
+
+        Returns:
+            (K+1, F) friction coefficients, from ``friction`` (planted) down to ``SLIDE_FRICTION`` (sliding);
+            all ``friction`` when no foot speeds were recorded.
         """
         if self.speed is None:
             return np.full(self.sole.shape, friction)
@@ -181,7 +188,16 @@ _BOX = int(mujoco.mjtGeom.mjGEOM_BOX)  # numpy compares a plain int far faster t
 
 
 def geom_bottoms(model: mujoco.MjModel, data: mujoco.MjData, geoms: np.ndarray) -> np.ndarray:
-    """Lowest world z of each geom; boxes (the feet) in one vectorised pass."""
+    """Lowest world z of each geom; boxes (the feet) in one vectorised pass.
+
+    Args:
+        model: the compiled model.
+        data: its data, with geom poses computed (after ``mj_kinematics`` or a step).
+        geoms: (G,) geom ids (boxes, capsules or spheres).
+
+    Returns:
+        (G,) lowest z of each geom, world, m.
+    """
     geoms = np.asarray(geoms, dtype=int)
     if len(geoms) and (model.geom_type[geoms] == _BOX).all():
         rz = data.geom_xmat[geoms][:, 6:9]  # row 2 of each rotation

@@ -18,7 +18,18 @@ MIN_SECONDS = 0.5
 
 
 def belt_velocity(parts: list[BonePart], world_heads: np.ndarray, fps: float) -> np.ndarray | None:
-    """(3,) world velocity of the travel an in-place loop stands for, None if the root does travel."""
+    """(3,) world velocity of the travel an in-place loop stands for, None if the root does travel.
+
+    Args:
+        parts: (n,) the recognised part of each bone.
+        world_heads: (F, n, 3) captured bone heads at scene rate, world, m.
+        fps: scene frames per second.
+
+    Returns:
+        (3,) the belt's opposite: the forward travel velocity, m/s, z = 0; None when the clip is not an
+        in-place walk (too short, no left and right foot, the stance foot not sliding back, or the root
+        travelling).
+    """
     F = len(world_heads)
     if F < 3 or F / fps < MIN_SECONDS:
         return None
@@ -44,6 +55,17 @@ def belt_velocity(parts: list[BonePart], world_heads: np.ndarray, fps: float) ->
 
 def shift(world_heads: np.ndarray, frames: np.ndarray, frame_start: float, fps: float,
           velocity: np.ndarray) -> np.ndarray:
-    """``world_heads`` (F, n, 3) moved by ``velocity`` times the time since ``frame_start``."""
+    """``world_heads`` (F, n, 3) moved by ``velocity`` times the time since ``frame_start``.
+
+    Args:
+        world_heads: (F, n, 3) bone heads, world, m.
+        frames: (F,) the scene frame of each row.
+        frame_start: the frame at which the shift is zero.
+        fps: scene frames per second.
+        velocity: (3,) world velocity, m/s.
+
+    Returns:
+        (F, n, 3) the shifted heads, a new array.
+    """
     t = (np.asarray(frames, dtype=float) - frame_start) / fps
     return world_heads + t[:, None, None] * velocity

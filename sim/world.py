@@ -53,6 +53,8 @@ class Collider:
     path: np.ndarray | None = None
 
     def check(self) -> None:
+        """Raise ``InvalidSetting`` for an unknown role or shape, a degenerate size or hull, a dynamic prop
+        without mass, or a kinematic one without a path of at least two frames."""
         if self.role not in ROLES:
             raise InvalidSetting.choice(f"role of '{self.name}'", self.role, ROLES)
         if self.shape not in SHAPES:
@@ -71,6 +73,16 @@ class Collider:
 
 @dataclass
 class World:
+    """The colliders added to a spec and, once the model is compiled, where their bodies sit in it.
+
+    Attributes:
+        colliders: every collider, in the order added.
+        body_names: collider name -> MuJoCo body name, movers (kinematic and dynamic) only.
+        body_ids: collider name -> MuJoCo body id (after ``resolve``).
+        qpos_adr: collider name -> first qpos index of its free joint (after ``resolve``).
+        dof_adr: collider name -> first dof index of its free joint (after ``resolve``).
+    """
+
     colliders: list[Collider]
     body_names: dict = field(default_factory=dict)   # collider name -> MuJoCo body (movers only)
     body_ids: dict = field(default_factory=dict)
@@ -78,6 +90,11 @@ class World:
     dof_adr: dict = field(default_factory=dict)
 
     def resolve(self, model: mujoco.MjModel) -> None:
+        """Look the movers' bodies and free joints up in the compiled model.
+
+        Args:
+            model: the model compiled from the spec the colliders were added to.
+        """
         for name, body in self.body_names.items():
             b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body)
             j = model.body_jntadr[b]
@@ -87,12 +104,27 @@ class World:
 
     @property
     def movers(self) -> list[Collider]:
+        """The colliders with a body of their own: kinematic and dynamic, in order."""
         return [c for c in self.colliders if c.role != "STATIC"]
 
 
 def add_colliders(spec: mujoco.MjSpec, colliders: list[Collider], characters: int,
                   figure_friction: float = 0.0) -> World:
-    """The colliders' bodies and geoms; ``figure_friction``: the largest friction of the figures' geoms."""
+    """The colliders' bodies and geoms; ``figure_friction``: the largest friction of the figures' geoms.
+
+    Args:
+        spec: the scene spec; its options change too (no warm start and no reference safety with colliders,
+            sleep with dynamic props).
+        colliders: the scene objects, checked here; names must be unique.
+        characters: how many figures the scene holds, for the collision bits.
+        figure_friction: the largest friction of the figures' geoms (fixed geometry takes the larger one).
+
+    Returns:
+        The world, to ``resolve`` once the spec is compiled.
+
+    Raises:
+        InvalidSetting: a collider fails ``Collider.check``, or two share a name.
+    """
     world = World(colliders)
     if colliders:
         spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_REFSAFE
@@ -160,6 +192,12 @@ def pair_props_with_floor(spec: mujoco.MjSpec, colliders: list[Collider], floor:
     a box leaning on its edge creeps at mm/s and never sleeps). 4.1 would average the two; the pair keeps
     the prop's solref and solimp, with the larger friction as before. A pair replaces the geoms' own
     contact between the same two geoms.
+
+    Args:
+        spec: the scene spec.
+        colliders: the scene objects; only dynamic ones get a pair.
+        floor: the floor geom's name.
+        floor_friction: the floor's friction; a pair takes the larger of it and the prop's.
     """
     if GEOM_SOLMIX:
         return
@@ -210,7 +248,12 @@ class Movers:
                 model.geom_margin[geom] = min(MAX_MOVER_MARGIN, MOVER_MARGIN_STEPS * travel)
 
     def drive(self, data: mujoco.MjData, k: int) -> None:
-        """Kinematic movers: on their path at step k, moving at the interval's velocity."""
+        """Kinematic movers: on their path at step k, moving at the interval's velocity.
+
+        Args:
+            data: the scene's data; the movers' qpos and qvel are written.
+            k: the control step (rows past K are the settling after the range).
+        """
         for name, (pos, rot, lin, ang) in self.paths.items():
             q, v = self.world.qpos_adr[name], self.world.dof_adr[name]
             data.qpos[q:q + 3] = pos[k]
@@ -219,7 +262,16 @@ class Movers:
             data.qvel[v + 3:v + 6] = ang[k]
 
     def moving(self, data: mujoco.MjData, speed: float) -> bool:
-        """A dynamic prop moves faster than ``speed`` (m/s, or rad/s over 10)."""
+        """A dynamic prop moves faster than ``speed`` (m/s, or rad/s over 10).
+
+        Args:
+            data: the scene's data.
+            speed: the threshold on any linear velocity component, m/s; angular components are held to
+                10 times it, rad/s.
+
+        Returns:
+            True while some dynamic prop still moves.
+        """
         for c in self.world.movers:
             if c.role == "KINEMATIC":
                 continue
@@ -230,6 +282,12 @@ class Movers:
         return False
 
     def record(self, data: mujoco.MjData, k: int) -> None:
+        """Store every mover's world pose at a step.
+
+        Args:
+            data: the scene's data, after the step.
+            k: the row to write: the control step, past K for the settling.
+        """
         if len(self._ids):
             self._all[k, :, :3] = data.xpos[self._ids]
             self._all[k, :, 3:] = data.xquat[self._ids]
