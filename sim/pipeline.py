@@ -21,6 +21,15 @@ from .skeleton import Skeleton, check_height
 
 @dataclass
 class Run:
+    """A finished single-figure run.
+
+    Attributes:
+        humanoid: the simulated figure.
+        reference: what it tracked, joint rotations measured from ``humanoid.joint_zero``.
+        result: the recording.
+        report: how closely it followed.
+    """
+
     humanoid: Humanoid
     reference: Reference
     result: SimResult
@@ -35,6 +44,27 @@ def prepare(skeleton: Skeleton, frames: np.ndarray, fps: float, world_rot: np.nd
 
     ``targets`` (controller layers, a hand-off, built from these samples) replace
     them as what the figure tracks.
+
+    Args:
+        skeleton: the bones to simulate.
+        frames: (F,) increasing scene frames of the samples, covering the range.
+        fps: scene frames per second.
+        world_rot: (F, n, 3, 3) captured bone rotations, world.
+        world_heads: (F, n, 3) captured bone heads, world, m.
+        frame_start: the range's first scene frame.
+        frame_end: its last scene frame.
+        settings: the figure's settings.
+        schedule: animated strengths (K+1 rows); None for the settings' constant ones.
+        impulses: hits to apply during the run.
+        targets: mixed targets to track instead of the samples; their gain multipliers fold into ``schedule``.
+
+    Returns:
+        The simulation at step 0.
+
+    Raises:
+        InvalidSkeleton: bones too short or a figure outside the accepted heights.
+        InvalidReference: samples that cannot be tracked.
+        InvalidSetting: a schedule or impulse that does not fit the figure or the range.
     """
     skeleton.check_lengths()
     if targets is None:
@@ -64,7 +94,22 @@ def _scaled_schedule(schedule: StrengthSchedule | None, steps: int, settings: Si
 
 def controller_targets(skeleton: Skeleton, layers: list[ControllerLayer], settings: SimSettings,
                        next_motion: Reference | None = None) -> tuple[MixedTargets, GroundAlignment | None]:
-    """A layer stack mixed, then (optionally) handed off into the next motion over the recover window."""
+    """A layer stack mixed, then (optionally) handed off into the next motion over the recover window.
+
+    Args:
+        skeleton: the figure's bones.
+        layers: the controller layers, at least one.
+        settings: the figure's settings (the recover window's length).
+        next_motion: the next motion's targets on the same control steps, or None for no hand-off.
+
+    Returns:
+        ``(targets, alignment)``: the mixed (and handed-off) targets, and how the next motion was moved onto
+        the capture (None without one).
+
+    Raises:
+        InvalidSetting: a hand-off with a recover window shorter than ``MIN_HANDOFF_FRAMES``, or layers
+            that do not fit (``layers.mix_layers``).
+    """
     targets = mix_layers(skeleton, layers)
     if next_motion is None:
         return targets, None
@@ -81,7 +126,15 @@ MIN_HANDOFF_FRAMES = 2.0
 
 def finish(sim: Simulation, settle: bool = True) -> Run:
     """Measure a finished run; a figure not re-acquired first settles past the range (``settle``; a scene
-    settles all of its figures and props at once, see ``SceneSimulation.settle``)."""
+    settles all of its figures and props at once, see ``SceneSimulation.settle``).
+
+    Args:
+        sim: a simulation that has run its range.
+        settle: let a released figure settle past the range first.
+
+    Returns:
+        The run with its result and tracking report.
+    """
     if settle:
         sim.settle()
     result = sim.result()
@@ -94,6 +147,28 @@ def simulate(skeleton: Skeleton, frames: np.ndarray, fps: float, world_rot: np.n
              frame_start: float, frame_end: float, settings: SimSettings,
              progress: ProgressCallback | None = None, schedule: StrengthSchedule | None = None,
              impulses: tuple[Impulse, ...] = ()) -> Run:
+    """``prepare``, run and ``finish`` in one call.
+
+    Args:
+        skeleton: the bones to simulate.
+        frames: (F,) increasing scene frames of the samples, covering the range.
+        fps: scene frames per second.
+        world_rot: (F, n, 3, 3) captured bone rotations, world.
+        world_heads: (F, n, 3) captured bone heads, world, m.
+        frame_start: the range's first scene frame.
+        frame_end: its last scene frame.
+        settings: the figure's settings.
+        progress: called with the fraction done (0..1); returning False cancels.
+        schedule: animated strengths (K+1 rows); None for the settings' constant ones.
+        impulses: hits to apply during the run.
+
+    Returns:
+        The finished, settled and measured run.
+
+    Raises:
+        SimulationCancelled: ``progress`` returned False.
+        SimulationDiverged: the physics blew up.
+    """
     sim = prepare(skeleton, frames, fps, world_rot, world_heads, frame_start, frame_end, settings, schedule, impulses)
     sim.run(progress)
     return finish(sim)
@@ -116,7 +191,21 @@ class CharacterInput:
 
 def prepare_scene(characters: list[CharacterInput], frame_start: float, frame_end: float, colliders=(),
                   ground: str = "CAPTURE") -> SceneSimulation:
-    """Every figure and collider in one world; physics settings come from the first figure."""
+    """Every figure and collider in one world; physics settings come from the first figure.
+
+    Args:
+        characters: the figures, at least one, all on one range.
+        frame_start: the range's first scene frame.
+        frame_end: its last scene frame.
+        colliders: ``world.Collider`` objects: static, kinematic or dynamic props.
+        ground: ``"CAPTURE"``, ``"ZERO"`` or ``"NONE"`` (see ``humanoid.build_scene``).
+
+    Returns:
+        The scene at step 0, its figures sharing one model and data.
+
+    Raises:
+        InvalidSetting: no characters, or settings that do not fit.
+    """
     from .humanoid import CharacterModelInput, build_scene
     from .world import Movers
     if not characters:

@@ -101,6 +101,14 @@ _INV_SQRT3 = 1.0 / math.sqrt(3.0)
 
 @dataclass
 class SimResult:
+    """What a run recorded, one row per control step from ``frame_start``.
+
+    Rows 0..``range_steps`` cover the range; any rows past it are the settling of a released figure (or of
+    the scene's props) after the range, so arrays marked (K+1, ...) may hold ``settled_steps`` more rows.
+    ``dt`` is the control step (s), ``fps`` the scene's frame rate; ``wall_time`` is the seconds spent
+    stepping and ``mj_steps`` the MuJoCo steps taken.
+    """
+
     dt: float
     fps: float
     frame_start: float
@@ -121,10 +129,19 @@ class SimResult:
 
     @property
     def settled_steps(self) -> int:
+        """Rows past the range: control steps simulated after it while the figure came to rest."""
         return len(self.qpos) - 1 - self.range_steps if self.range_steps >= 0 else 0
 
     def sample(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Bone heads and rotation matrices at scene frames, interpolated."""
+        """Bone heads and rotation matrices at scene frames, interpolated.
+
+        Args:
+            frames: (F,) scene frames, fractional; frames outside the recording hold its first or last row.
+
+        Returns:
+            ``(heads, rotations)``: (F, n, 3) bone heads, world, m, and (F, n, 3, 3) bone rotations, world
+            (bone axes as columns).
+        """
         u = (np.asarray(frames, dtype=float) - self.frame_start) / self.fps / self.dt
         k0 = np.clip(np.floor(u).astype(int), 0, len(self.qpos) - 2)
         a = np.clip(u - k0, 0.0, 1.0)
@@ -440,6 +457,11 @@ class Simulation:
 
         The reference model stays on the capture: the servos' own error dynamics
         are then the critically damped settling-time response.
+
+        Args:
+            joint_quats: (n-1, 4) ball-joint qpos (measured from ``Humanoid.joint_zero``), w first; None
+                keeps the current pose.
+            joint_angvel: (n-1, 3) ball-joint angular velocities, body frame, rad/s; None keeps them.
         """
         d, h = self.data, self.h
         if joint_quats is not None:
@@ -1268,7 +1290,17 @@ class Simulation:
         self._foot_half = m.geom_size[self._foot_geoms].copy() if boxes else None
 
     def advance(self, steps: int) -> bool:
-        """Run up to ``steps`` control steps; False once the range is done."""
+        """Run up to ``steps`` control steps; False once the range is done.
+
+        Args:
+            steps: the most control steps to take (fewer at the range's end).
+
+        Returns:
+            True while control steps of the range remain.
+
+        Raises:
+            SimulationDiverged: non-finite state or a runaway velocity.
+        """
         m, d = self.model, self.data
         start = time.perf_counter()
         first = self.k
@@ -1307,6 +1339,19 @@ class Simulation:
         raise SimulationDiverged(float(self.ref.frame_of_step(self.k)), reason, self.settings.gain_mode)
 
     def run(self, progress: ProgressCallback | None = None, chunk: int = 50) -> SimResult:
+        """Step through the whole range, then let a released figure settle.
+
+        Args:
+            progress: called after each chunk with the fraction done (0..1); returning False cancels.
+            chunk: control steps per ``advance`` between progress calls.
+
+        Returns:
+            The run's result (``result``).
+
+        Raises:
+            SimulationCancelled: ``progress`` returned False.
+            SimulationDiverged: the physics blew up.
+        """
         while self.advance(chunk):
             if progress is not None and not progress(self.k / self.ref.steps):
                 raise SimulationCancelled("cancelled by the user; the scene was not changed")
@@ -1348,6 +1393,12 @@ class Simulation:
         return bool(np.abs(q[rd:rd + 3]).max() < SETTLE_SPEED and np.abs(self._joint_qvel()).max() < 10 * SETTLE_SPEED)
 
     def result(self) -> SimResult:
+        """The recording so far.
+
+        Returns:
+            Rows 0..k (the settling past the range included), as views of the run's arrays, with the
+            release events at their scene frames.
+        """
         n = self.k + 1
         return SimResult(dt=self.ref.dt, fps=self.ref.fps, frame_start=self.ref.frame_start,
                          qpos=self.qpos[:n], qvel=self.qvel[:n],
@@ -1462,6 +1513,15 @@ class IntervalTargets:
 
     @classmethod
     def from_reference(cls, ref: Reference, h: Humanoid) -> IntervalTargets:
+        """Midpoints of each control interval of a reference, plus one row past the range.
+
+        Args:
+            ref: the targets at control steps 0..K (joint rotations from ``h.joint_zero``).
+            h: the figure, for its qpos and dof layout.
+
+        Returns:
+            Targets with K + 1 rows (the last holds the final pose still, for settling after the range).
+        """
         K = max(ref.steps, 1)
         lo, hi = np.arange(K), np.minimum(np.arange(K) + 1, ref.steps)
         qvel = np.zeros((ref.steps + 1, h.model.nv))
@@ -1512,6 +1572,17 @@ class SceneSimulation:
         self.movers.record(self.data, 0)
 
     def advance(self, steps: int) -> bool:
+        """Run every figure and mover up to ``steps`` control steps; False once the range is done.
+
+        Args:
+            steps: the most control steps to take (fewer at the range's end).
+
+        Returns:
+            True while control steps of the range remain.
+
+        Raises:
+            SimulationDiverged: non-finite state or a runaway velocity (reported by the first figure).
+        """
         m, d, first = self.model, self.data, self.characters[0]
         start = time.perf_counter()
         end = min(self.k + steps, self.ref.steps)
@@ -1545,6 +1616,19 @@ class SceneSimulation:
         return self.k < self.ref.steps
 
     def run(self, progress: ProgressCallback | None = None, chunk: int = 50) -> list[SimResult]:
+        """Step the scene through the whole range, then let it settle.
+
+        Args:
+            progress: called after each chunk with the fraction done (0..1); returning False cancels.
+            chunk: control steps per ``advance`` between progress calls.
+
+        Returns:
+            One result per figure, in order.
+
+        Raises:
+            SimulationCancelled: ``progress`` returned False.
+            SimulationDiverged: the physics blew up.
+        """
         while self.advance(chunk):
             if progress is not None and not progress(self.k / self.ref.steps):
                 raise SimulationCancelled("cancelled by the user; the scene was not changed")
@@ -1572,5 +1656,10 @@ class SceneSimulation:
         return steps
 
     def mover_poses(self) -> dict[str, np.ndarray]:
-        """(K+1, 7) world pose per dynamic or kinematic collider, at control steps."""
+        """(K+1, 7) world pose per dynamic or kinematic collider, at control steps.
+
+        Returns:
+            Collider name -> (k+1, 7) rows [x y z qw qx qy qz], world, m, for the steps taken so far
+            (the settling past the range included).
+        """
         return {n: p[: self.k + 1] for n, p in self.movers.poses.items()}
