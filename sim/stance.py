@@ -35,7 +35,14 @@ class CaptureStance:
     sides: np.ndarray | None = None  # (F,) 0 for a left foot geom, 1 for a right one
 
     def standing_sides(self, feet: set) -> np.ndarray:
-        """(F,) bool: every foot geom of a side that has one of ``feet`` (foot geom indices) down."""
+        """Every foot geom of a side that has one of ``feet`` down: a foot stands on its heel and toe alike.
+
+        Args:
+            feet: indices of foot geoms (columns of ``stance``) that are down.
+
+        Returns:
+            (F,) bool over the foot geoms.
+        """
         sides = self.sides if self.sides is not None else np.zeros(self.stance.shape[1], dtype=int)
         down = {int(sides[i]) for i in feet}
         return np.isin(sides, list(down))
@@ -44,7 +51,11 @@ class CaptureStance:
         """(K+1,) how far (m) the capture's centre of mass lies outside its standing feet (0 inside or
         with no foot down): a walk leans out of its support by a fraction of a stride, and so may the double.
 
-        A standing foot counts whole (its heel and toe geoms), as does the double's (``standing_sides``)."""
+        A standing foot counts whole (its heel and toe geoms), as the double's does (``standing_sides``).
+
+        Returns:
+            (K+1,) metres per control step.
+        """
         out = np.zeros(len(self.stance))
         if self.com is None or self.xy is None:
             return out
