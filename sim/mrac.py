@@ -35,7 +35,7 @@ faster than small ones), so the plant's error dynamics converge to the reference
 the segment's inertia, its load or the motion's speed. For robustness under
 contacts and impacts the estimates leak towards their nominal values
 (sigma-modification, Ioannou and Kokotovic 1983) and are projected onto
-bounded sets: I^ in [I0 / 4, 8 I0], |d^| below half the joint's torque limit.
+bounded sets: I^ in [I0 / 2, 2 I0], |d^| below half the joint's torque limit.
 The nominal I0 is MuJoCo's composite inertia for the dof.
 """
 from __future__ import annotations
