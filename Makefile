@@ -35,6 +35,7 @@ help:
 	@echo "make lint       ruff $(RUFF) on the shipped code (rules in pyproject.toml)"
 	@echo "make test-gui   real-window tests: Debian's Blender 3.4 under Xvfb, screenshots in out/gui/"
 	@echo "make bench      print speed ratios on mujoco-core $(MUJOCO) and $(MUJOCO_OLD) side by side"
+	@echo "make bench-memory  peak memory against figures, frames and repeated runs"
 
 $(VENV)/bpy42/.ready:
 	$(PYTHON) -m venv $(VENV)/bpy42
@@ -111,6 +112,11 @@ bench: $(VENV)/bpy50/.ready dist/.built $(DIST_OLD)/.built
 .PHONY: bench-batch
 bench-batch: $(VENV)/bpy50/.ready $(VENV)/batch/.ready
 	$(PY50) tools/bench_batch.py
+
+# issue 13: peak memory against figures, frames and three runs in one session (a fresh Blender per case)
+.PHONY: bench-memory
+bench-memory: $(VENV)/bpy50/.ready dist/.built
+	$(PY50) tools/bench_memory.py --dist dist
 
 clean:
 	rm -rf dist $(DIST_OLD) wheels out .pytest_cache tests/.pytest_cache
