@@ -131,9 +131,14 @@ class SimulationJob:
         return summary
 
 
-def simulate(scene, obj, frame_start: int, frame_end: int, settings: SimSettings,
-             report=print, chunk: int = 100) -> RunSummary:
-    """Synchronous run with progress lines, for background mode and the CLI."""
+def run(scene, obj, frame_start: int, frame_end: int, settings: SimSettings,
+        report=print, chunk: int = 100) -> tuple[SimulationJob, RunSummary]:
+    """Simulate and bake synchronously, with progress lines.
+
+    Returns:
+        The finished job (its simulation, and a scene's per-step contact record in ``job.scene_job``)
+        and the run's summary. Only the caller holds the job: the run's arrays go when it drops it.
+    """
     job = SimulationJob(scene, obj, frame_start, frame_end, settings)
     last = -1
     while job.step(chunk):
@@ -143,7 +148,13 @@ def simulate(scene, obj, frame_start: int, frame_end: int, settings: SimSettings
             last = pct
     summary = job.finish(obj)
     report(summary.text())
-    return summary
+    return job, summary
+
+
+def simulate(scene, obj, frame_start: int, frame_end: int, settings: SimSettings,
+             report=print, chunk: int = 100) -> RunSummary:
+    """Synchronous run with progress lines, for background mode and the CLI; nothing of it is kept."""
+    return run(scene, obj, frame_start, frame_end, settings, report, chunk)[1]
 
 
 def export_mjcf(scene, obj, frame_start: int, frame_end: int, settings: SimSettings, filepath: str) -> str:
@@ -158,4 +169,4 @@ def export_mjcf(scene, obj, frame_start: int, frame_end: int, settings: SimSetti
 
 # What callers (operators, CLI, tests) reach through the job's module; one figure's parts live in figure.py.
 __all__ = ["VERSION", "RunSummary", "SimulationJob", "StuntDoubleError", "character_channels", "export_mjcf",
-           "impulse_events", "resolve_range", "settings_from_props", "simulate", "strength_schedule"]
+           "impulse_events", "resolve_range", "run", "settings_from_props", "simulate", "strength_schedule"]

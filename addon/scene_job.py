@@ -37,7 +37,6 @@ from .rotations import EULER_ORDERS, euler_compatible, matrix_to_euler, quat_com
 PROP_GROUP = "Object Transforms"
 START_OVERLAP = 0.02  # m: a figure this deep inside a collider at the first frame is a set-up mistake
 FLOOR_SNAP = 0.05  # m: a capture floor this close to z = 0 is Blender's ground; the colliders move with it
-last_job: SceneJob | None = None  # the most recent finished scene run, for tests and tools
 
 
 def scene_armatures(scene, active) -> list:
@@ -106,6 +105,7 @@ class SceneJob:
             dz = float(self.sim.characters[0].h.floor_height)
             if 1e-5 < abs(dz) <= FLOOR_SNAP:
                 self.floor_shift = dz
+                self.sim = None  # the first world goes before the second is built: one at a time at the peak
                 self.sim = self._build(inputs, [_shifted(c, dz) for c in colliders])
         self.timings["build"] = time.perf_counter() - t
         self._setup_contacts()
@@ -292,7 +292,6 @@ class SceneJob:
         return out
 
     def finish(self, obj) -> figure.RunSummary:
-        global last_job
         while self.step(1000):
             pass
         self.timings["simulate"] = self.sim.wall_time
@@ -333,7 +332,6 @@ class SceneJob:
         self.timings["bake"] = time.perf_counter() - t
         self.summaries = summaries
         self.runs = runs
-        last_job = self
         first = summaries[0]
         others = "; ".join(f"'{s.object_name}': {s.report}" for s in summaries[1:])
         text = (f"{first.report}" + (f"; {others}" if others else "")

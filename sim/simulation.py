@@ -1169,13 +1169,14 @@ class Simulation:
             self._joint_qpos = lambda: qv
             self._joint_qvel = lambda: vv
             self._mq_joint = lambda: mq_joint
-            target_q = self._qpos_target[q0:q0 + 4 * nj]
-            err_v = self._qvel_err[v0:v0 + 3 * nj]
+            qpos_target, qvel_err = self._qpos_target, self._qvel_err  # not self: no cycle through it
+            target_q = qpos_target[q0:q0 + 4 * nj]
+            err_v = qvel_err[v0:v0 + 3 * nj]
 
             def joint_error(q_m):
                 # One C call differences every ball joint: rotvec of q^-1 q_m, in the joint frame.
                 target_q[:] = q_m
-                mujoco.mj_differentiatePos(m, self._qvel_err, 1.0, d.qpos, self._qpos_target)
+                mujoco.mj_differentiatePos(m, qvel_err, 1.0, d.qpos, qpos_target)
                 return err_v
             self._joint_error = joint_error
             self._set_joint_spring = lambda q: sv.__setitem__(slice(None), q)
@@ -1188,7 +1189,8 @@ class Simulation:
         else:
             self._joint_qpos = lambda: d.qpos[jqpos]
             self._joint_qvel = lambda: d.qvel[jdofs]
-            self._mq_joint = lambda: self._mq[jdofs]
+            mq = self._mq
+            self._mq_joint = lambda: mq[jdofs]
             self._joint_error = lambda q_m: _log_relative(d.qpos[h.joint_qpos], q_m.reshape(nj, 4)).ravel()
             self._set_joint_spring = lambda q: m.qpos_spring.__setitem__(jqpos, q)
             self._set_joint_force = lambda f: d.qfrc_applied.__setitem__(jdofs, f)

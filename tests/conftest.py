@@ -104,6 +104,13 @@ def pytest_unconfigure(config):
 
 
 @pytest.fixture
-def scene_job(addon_module):
-    """The installed add-on's scene job module (its ``last_job`` is the last scene run)."""
-    return importlib.import_module(addon_module + ".addon.scene_job")
+def run_scene(addon):
+    """``run_scene(built)``: Simulate Range on a ``demo_scenes`` scene, as the operator runs it; the finished
+    scene job (its per-step contact record and simulation), which only the test holds."""
+    import blend_helpers
+
+    def run(built):
+        import demo_scenes
+        demo_scenes.select(built.armature)
+        return blend_helpers.run_scene_job(addon, built.armature, built.start, built.end)
+    return run

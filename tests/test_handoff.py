@@ -165,13 +165,11 @@ def test_layers_and_hand_off_in_a_stunt_scene(walk_into_run, shared_data, addon)
     walk_legs_punch_arms(walk, punch)
     demo_scenes.add_box("FarWall", (0.2, 2.0, 1.0), (30.0, 0.0, 0.5))
     select(walk)
-    scene_job = addon.addon.scene_job
-    scene_job.last_job = None
     assert bpy.ops.stunt_double.simulate_range(frame_start=START, frame_end=END) == {"FINISHED"}
-    assert scene_job.last_job is not None and scene_job.last_job.names[0] == walk.name
     tracks = [t.name for t in walk.animation_data.nla_tracks]
     assert tracks == ["Stunt Double Capture", "Stunt Double Next", "Stunt Double"]
     meta = walk.animation_data.nla_tracks["Stunt Double"].strips[0].action["stunt_double"]
+    assert meta["scene_run"] and list(meta["scene_characters"]) == [walk.name]  # a scene run, the walk in it
     assert list(meta["layers"]) == [props.layers[0].name, props.layers[1].name]
     assert meta["next_action"] == run.animation_data.action.name
     assert meta["mean_error_mm"] < 10.0

@@ -1,7 +1,7 @@
 """The stunt scene through the installed add-on (issue 4, Must show): the scenes of
 tools/demo_scenes.py are built from the shared Bandai clips, Simulate Range runs on
 the active armature and the checks read what Blender now plays (the bakes), plus
-the per-step contact record of the run (``addon.scene_job.last_job``).
+the per-step contact record of the run (the scene job, from the ``run_scene`` fixture).
 """
 from __future__ import annotations
 
@@ -45,7 +45,7 @@ def captured(obj, bone: str, frames) -> np.ndarray:
             track.mute = False
 
 
-def test_obstacle_is_not_crossed(empty_file, shared_data, scene_job):
+def test_obstacle_is_not_crossed(empty_file, shared_data, run_scene):
     """(a) The capture walks through the box; the double never sinks into it by more than 1 cm."""
     built = demo_scenes.scene_obstacle(shared_data)
     frames = np.arange(built.start, built.end + 1)
@@ -54,8 +54,7 @@ def test_obstacle_is_not_crossed(empty_file, shared_data, scene_job):
     hi = np.array(box.location) + np.array(box.scale) / 2
     cap = bone_heads(built.armature, frames)
     inside = np.all((cap > lo) & (cap < hi), axis=2).any()
-    simulate(built)
-    job = scene_job.last_job
+    job = run_scene(built)
     contacts = int(job.static_contacts.sum())
     print(f"obstacle: capture inside the box: {bool(inside)}; {contacts} figure-box contact-steps, deepest "
           f"{job.penetration.max() * 1000:.1f} mm over {len(job.penetration)} steps")
@@ -66,21 +65,20 @@ def test_obstacle_is_not_crossed(empty_file, shared_data, scene_job):
     assert meta["static_penetration_max_mm"] <= 10.0
 
 
-def test_limp_figure_collapses_against_a_wall(empty_file, shared_data, scene_job):
+def test_limp_figure_collapses_against_a_wall(empty_file, shared_data, addon, run_scene):
     """(b) joint_strength keyed to 0 from the first wall contact: the root ends under 0.4 m."""
     built = demo_scenes.scene_wall(shared_data)
     obj = built.armature
     obj.stunt_double.recover_frames = 0.0
     obj.stunt_double.blend_out = 0.0
-    simulate(built)
-    job = scene_job.last_job
+    job = run_scene(built)
     contact = job.frame_of(job.first_contact["Wall"])
     props = obj.stunt_double
     props.joint_strength = 1.0
     props.keyframe_insert("joint_strength", frame=built.start)
     props.joint_strength = 0.0
     props.keyframe_insert("joint_strength", frame=math.floor(contact))
-    action_io = importlib.import_module(scene_job.__name__.rsplit(".", 1)[0] + ".action_io")
+    action_io = importlib.import_module(addon.__name__ + ".addon.action_io")
     for fc in action_io.iter_fcurves(obj.animation_data.action):
         if fc.data_path == "stunt_double.joint_strength":
             for kp in fc.keyframe_points:
@@ -92,7 +90,7 @@ def test_limp_figure_collapses_against_a_wall(empty_file, shared_data, scene_job
     assert z < 0.4
 
 
-def test_dynamic_obstacle_topples(empty_file, shared_data, scene_job):
+def test_dynamic_obstacle_topples(empty_file, shared_data):
     """(c) The post topples (> 45 deg, baked on its own track) and the figure's baked root departs > 0.3 m."""
     built = demo_scenes.scene_topple(shared_data)
     post, obj = built.props["Post"], built.armature
@@ -115,7 +113,7 @@ def test_dynamic_obstacle_topples(empty_file, shared_data, scene_job):
     assert math.degrees(q[0].rotation_difference(post.matrix_basis.to_quaternion()).angle) < 1e-3
 
 
-def test_kick_scales_with_impact_scale(empty_file, shared_data, scene_job):
+def test_kick_scales_with_impact_scale(empty_file, shared_data, run_scene):
     """(d) The receiver's head is thrown further as its impact scale goes 0.5 -> 1 -> 2."""
     built = demo_scenes.scene_kick(shared_data)
     receiver = built.others[0]
@@ -124,8 +122,7 @@ def test_kick_scales_with_impact_scale(empty_file, shared_data, scene_job):
     out = {}
     for scale in (0.5, 1.0, 2.0):
         receiver.stunt_double.impact_scale = scale
-        simulate(built)
-        job = scene_job.last_job
+        job = run_scene(built)
         assert job.first_figure_contact is not None, "the kick never reached the receiver"
         head = bone_track(receiver, "Head", frames)
         out[scale] = float(np.linalg.norm(head - cap, axis=1).max())
@@ -135,11 +132,10 @@ def test_kick_scales_with_impact_scale(empty_file, shared_data, scene_job):
     assert out[0.5] < out[1.0] < out[2.0]
 
 
-def test_car_throws_the_walker(empty_file, shared_data, scene_job):
+def test_car_throws_the_walker(empty_file, shared_data, run_scene):
     """(e) A 10 m/s kinematic box: the root moves > 1 m along +X within 1 s of contact."""
     built = demo_scenes.scene_car(shared_data)
-    simulate(built)
-    job = scene_job.last_job
+    job = run_scene(built)
     fps = job.sim.ref.fps
     contact = job.frame_of(job.first_contact["Car"])
     f0 = int(math.floor(contact))
@@ -150,12 +146,11 @@ def test_car_throws_the_walker(empty_file, shared_data, scene_job):
     assert moved > 1.0
 
 
-def test_hand_hit_does_not_tunnel(empty_file, shared_data, scene_job):
+def test_hand_hit_does_not_tunnel(empty_file, shared_data, run_scene):
     """100 N*s on the walker's hand, straight at a static wall beside it: the hand never gets through."""
     built = demo_scenes.scene_tunnel(shared_data)
     axis, sign, wall = built.info["axis"], built.info["sign"], built.info["wall"]
-    simulate(built)
-    job = scene_job.last_job
+    job = run_scene(built)
     hand = bone_track(built.armature, "Hand_R", np.arange(built.start, built.end + 1))[:, axis]
     thickness = built.info["thickness"]
     far_face = wall + sign * thickness / 2

@@ -15,12 +15,9 @@ import demo_scenes
 import numpy as np
 import playback_checks as pc
 import pytest
-from blend_helpers import bone_heads, clip_range, import_bvh, simulate_built
+from blend_helpers import bone_heads, clip_range, import_bvh
 
 G = 9.81
-
-
-simulate = simulate_built
 
 
 def meta_of(obj) -> dict:
@@ -68,12 +65,11 @@ def limp(built, frame: float | None = None) -> None:
 # -- car ------------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("speed, y, ragdoll", [(10.0, 1.9, False), (7.0, 2.1, False), (13.0, 1.7, False),
                                                (10.0, 1.9, True)])
-def test_car_throws_the_figure_down(empty_file, shared_data, scene_job, speed, y, ragdoll):
+def test_car_throws_the_figure_down(empty_file, shared_data, run_scene, speed, y, ragdoll):
     built = demo_scenes.scene_car(shared_data, speed=speed, y=y)
     if ragdoll:
         limp(built, built.info["hit_frame"] - 3)  # limp from just before the car arrives
-    simulate(built)
-    job = scene_job.last_job
+    job = run_scene(built)
     sim = job.sim.characters[0]
     fps = sim.ref.fps
     contact = job.frame_of(job.first_contact["Car"])
@@ -115,7 +111,7 @@ def _flight(job, built, from_frame: float | None = None) -> tuple[float, float, 
 
 
 @pytest.mark.parametrize("height, ragdoll", [(0.8, False), (1.0, False), (1.2, False), (0.8, True)])
-def test_ledge_is_a_free_fall_and_a_landing(empty_file, shared_data, scene_job, height, ragdoll):
+def test_ledge_is_a_free_fall_and_a_landing(empty_file, shared_data, run_scene, height, ragdoll):
     built = demo_scenes.scene_ledge(shared_data, height=height)
     limp_from = None
     if ragdoll:
@@ -126,8 +122,7 @@ def test_ledge_is_a_free_fall_and_a_landing(empty_file, shared_data, scene_job, 
         assert past.any(), "the capture never reaches the edge"
         limp_from = float(frames[np.argmax(past)])
         limp(built, limp_from)
-    simulate(built)
-    job = scene_job.last_job
+    job = run_scene(built)
     f0, f1, k0, k1 = _flight(job, built, limp_from)
     fps = job.sim.ref.fps
     pb = pc.sample(bpy.context.scene, pc.result_frames(built.armature, after=10), [built.armature])
@@ -159,14 +154,13 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 # -- kick -----------------------------------------------------------------------------------------------
-def test_kick_weak_and_strong(empty_file, shared_data, scene_job):
+def test_kick_weak_and_strong(empty_file, shared_data, run_scene):
     out = {}
     for scale in (0.5, 2.0):
         bpy.ops.wm.read_homefile(use_empty=True)
         built = demo_scenes.scene_kick(shared_data, receiver_scale=scale)
-        simulate(built)
+        job = run_scene(built)
         receiver = built.others[0]
-        job = scene_job.last_job
         fps = job.sim.ref.fps
         frames = pc.result_frames(built.armature, after=30)
         pb = pc.sample(bpy.context.scene, frames, [built.armature, receiver])
@@ -197,12 +191,12 @@ def test_kick_weak_and_strong(empty_file, shared_data, scene_job):
     ("wall", {}), ("wall", {"y": 1.2, "angle": 0.35}), ("wall", {"y": 1.8, "angle": -0.5}),
     ("obstacle", {}), ("obstacle", {"height": 0.35, "depth": 0.5, "y": 1.4}), ("obstacle", {"height": 0.8, "y": 0.8}),
 ])
-def test_static_colliders_are_never_entered(empty_file, shared_data, scene_job, scene, kwargs):
+def test_static_colliders_are_never_entered(empty_file, shared_data, run_scene, scene, kwargs):
     built = demo_scenes.SCENES[scene](shared_data, **kwargs)
     for obj in (built.armature,):
         obj.stunt_double.blend_out = 5.0
         obj.stunt_double.recover_frames = 10.0
-    simulate(built)
+    job = run_scene(built)
     frames = pc.result_frames(built.armature, before=5, after=40)
     pb = pc.sample(bpy.context.scene, frames, [built.armature], list(built.props.values()))
     depth = pc.static_penetration(pb, built.armature.name)
@@ -212,7 +206,7 @@ def test_static_colliders_are_never_entered(empty_file, shared_data, scene_job, 
     # The body's own shapes (boxes for feet, spheres for heads) in the run, the settling past the range
     # included; what Blender plays matches the run frame for frame (held, it plays it to the end; blended,
     # the capture it blends into is outside the collider, checked by the capsules above).
-    exact = float(scene_job.last_job.sim.characters[0].result().static_depth.max())
+    exact = float(job.sim.characters[0].result().static_depth.max())
     print(f"{scene} {kwargs}: the body's shapes go at most {exact * 1000:.1f} mm into a static collider in the "
           f"run; as played, bone capsules at most {deepest * 1000:.1f} mm over frames {frames[0]}-{frames[-1]} "
           f"({bad} frames over 1 cm); held: {bool(meta['held'])}, releases {meta['releases'][:2]}")

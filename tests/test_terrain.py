@@ -2,12 +2,10 @@
 (a convex hull would have filled the pit in)."""
 from __future__ import annotations
 
-import importlib
-
 import bpy
 import numpy as np
 import synth_bvh
-from blend_helpers import bone_heads, import_bvh
+from blend_helpers import bone_heads, import_bvh, run_scene_job
 
 PIT = (-2.3, -1.3)   # y range of the pit across the walk (the synth walk heads along -Y)
 DEPTH = 0.5
@@ -31,7 +29,7 @@ def make_terrain(name: str = "Terrain"):
     return obj
 
 
-def test_walker_falls_into_a_terrain_pit(empty_file, tmp_path, addon_module):
+def test_walker_falls_into_a_terrain_pit(empty_file, tmp_path, addon):
     path = tmp_path / "walk.bvh"
     synth_bvh.write_bvh(synth_bvh.generate(motion="walk", duration=3.0, fps=30, naming="mixamo"), path)
     walker = import_bvh(path, 1.0)
@@ -43,11 +41,10 @@ def test_walker_falls_into_a_terrain_pit(empty_file, tmp_path, addon_module):
     walker.stunt_double.recover_frames = 0
     frames = np.arange(2, 85)
     before = bone_heads(walker, frames)
-    assert bpy.ops.stunt_double.simulate_range(frame_start=2, frame_end=84) == {'FINISHED'}
+    job = run_scene_job(addon, walker, 2, 84)
     after = bone_heads(walker, frames)
     hips = walker.pose.bones.find("mixamorig:Hips")
     drop = before[:, hips, 2] - after[:, hips, 2]
-    job = importlib.import_module(addon_module + ".addon.scene_job").last_job
     faces = [f.name for f in job.fits if f.name.startswith(terrain.name + ".face")]
     y = after[:, hips, 1]
     on_flat = y > PIT[1] + 0.3

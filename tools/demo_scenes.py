@@ -297,15 +297,16 @@ def main(argv: list[str] | None = None) -> int:
     print(f"scene '{args.scene}': {1 + len(built.others)} figure(s), "
           f"{sum(o.stunt_double_collider.role != 'NONE' for o in scene.objects)} collider(s); "
           f"simulating frames {built.start}-{built.end}")
+    # What Simulate Range runs, keeping the finished job for its contact record (the add-on keeps nothing).
+    runner = importlib.import_module(module + ".addon.runner")
+    select(built.armature)
     try:
-        result = bpy.ops.stunt_double.simulate_range(frame_start=built.start, frame_end=built.end)
-    except RuntimeError as exc:
+        run, _ = runner.run(scene, built.armature, built.start, built.end,
+                            runner.settings_from_props(built.armature.stunt_double))
+    except runner.StuntDoubleError as exc:
         print(f"demo: error: {exc}", file=sys.stderr)
         return 1
-    if result != {'FINISHED'}:
-        return 1
-    scene_job = importlib.import_module(module + ".addon.scene_job")
-    if not scene_job.has_scene(scene, built.armature):
+    if run.scene_job is None:
         props = built.armature.stunt_double
         print(f"  {built.armature.name}: tracking error mean {props.last_mean_error:.1f} mm, max "
               f"{props.last_max_error:.1f} mm, {props.last_seconds:.2f} s; NLA tracks: "
@@ -314,7 +315,7 @@ def main(argv: list[str] | None = None) -> int:
         bpy.ops.wm.save_as_mainfile(filepath=str(out))
         print(f"saved {out}")
         return 0
-    job = scene_job.last_job
+    job = run.scene_job
     for summary in job.summaries:
         print(f"  {summary.object_name}: {summary.report}")
     print(f"  simulate {job.timings['simulate']:.2f} s for {(built.end - built.start) / job.sim.ref.fps:.2f} s "
