@@ -108,17 +108,28 @@ def _unsimulated_pose(rig: RigSamples, idx, sim_heads: np.ndarray, sim_rot: np.n
     slot = {int(b): n for n, b in enumerate(rig.sim_bones)}
     memo: dict[int, np.ndarray] = {}
 
+    def follows_parent(b: int) -> bool:
+        p = int(rig.bone_parents[b])
+        return b not in slot and p >= 0 and _below_simulated(rig, p, slot)
+
     def pose(b: int) -> np.ndarray:
-        if b not in memo:
-            orig = rig.pose_matrices[idx, b]
-            p = int(rig.bone_parents[b])
-            if b in slot:
-                world = _world(rig, sim_heads[:, slot[b]], sim_rot[:, slot[b]])
-                memo[b] = affine_inverse(rig.object_matrices[idx]) @ world
-            elif p < 0 or not _below_simulated(rig, p, slot):
-                memo[b] = orig
+        # Up the chain to the first bone known or not following its parent, then down it: no recursion, so
+        # the closure holds no reference to itself and the run's arrays go with it.
+        chain = [b]
+        while chain[-1] not in memo and follows_parent(chain[-1]):
+            chain.append(int(rig.bone_parents[chain[-1]]))
+        for c in reversed(chain):
+            if c in memo:
+                continue
+            orig = rig.pose_matrices[idx, c]
+            p = int(rig.bone_parents[c])
+            if c in slot:
+                world = _world(rig, sim_heads[:, slot[c]], sim_rot[:, slot[c]])
+                memo[c] = affine_inverse(rig.object_matrices[idx]) @ world
+            elif not follows_parent(c):
+                memo[c] = orig
             else:
-                memo[b] = pose(p) @ affine_inverse(rig.pose_matrices[idx, p]) @ orig
+                memo[c] = memo[p] @ affine_inverse(rig.pose_matrices[idx, p]) @ orig
         return memo[b]
     return pose
 

@@ -103,15 +103,14 @@ def _order(bones) -> tuple[list, list[int]]:
     """Bones parents-first, and each bone's parent index in that order."""
     ordered = []
     seen = set()
-    def visit(b):
-        if b.name in seen:
-            return
-        if b.parent is not None:
-            visit(b.parent)
-        seen.add(b.name)
-        ordered.append(b)
     for b in bones:
-        visit(b)
+        chain = []  # up to the first bone already placed, then placed from the top down
+        while b is not None and b.name not in seen:
+            chain.append(b)
+            b = b.parent
+        for c in reversed(chain):
+            seen.add(c.name)
+            ordered.append(c)
     index = {b.name: i for i, b in enumerate(ordered)}
     return ordered, [index[b.parent.name] if b.parent is not None else -1 for b in ordered]
 

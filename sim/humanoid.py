@@ -546,13 +546,18 @@ def trajectory_qpos(model: mujoco.MjModel, root_qpos: np.ndarray, joint_qpos: np
     return rows
 
 
-def geom_bottoms_along(model: mujoco.MjModel, qpos_rows: np.ndarray, geoms) -> np.ndarray:
-    """Lowest world z of ``geoms`` at every qpos row, (K, len(geoms))."""
+def geom_bottoms_along(model: mujoco.MjModel, qpos_rows: np.ndarray, geoms, qpos_adr: int = 0) -> np.ndarray:
+    """Lowest world z of ``geoms`` at every qpos row, (K, len(geoms)).
+
+    The rows may be one figure's own qpos, from world address ``qpos_adr`` on (the rest of the world
+    stays at qpos0): its geoms' places depend on nothing else.
+    """
     data = mujoco.MjData(model)
     geoms = np.asarray(geoms, dtype=int)
     out = np.empty((len(qpos_rows), len(geoms)))
+    own = data.qpos[qpos_adr:qpos_adr + np.shape(qpos_rows)[1]]
     for k, q in enumerate(qpos_rows):
-        data.qpos[:] = q
+        own[:] = q
         mujoco.mj_kinematics(model, data)
         out[k] = geom_bottoms(model, data, geoms)
     return out

@@ -70,7 +70,7 @@ def tracking_report(humanoid: Humanoid, reference: Reference, result: SimResult,
     if len(humanoid.foot_geoms):
         floor = humanoid.floor_height if floor_heights is None else np.asarray(floor_heights)[: K + 1]
         sink = floor - geom_bottoms_along(humanoid.model, result.qpos[: K + 1],
-                                                          humanoid.foot_geoms).min(axis=1)
+                                                          humanoid.foot_geoms, result.qpos_adr).min(axis=1)
     sink = np.maximum(sink, 0.0)
     deepest = float(sink.max())
     deepest_clean = float(sink[~near_all].max()) if np.any(~near_all) else deepest

@@ -102,8 +102,8 @@ class SimResult:
     dt: float
     fps: float
     frame_start: float
-    qpos: np.ndarray          # (K+1, nq)
-    qvel: np.ndarray          # (K+1, nv)
+    qpos: np.ndarray          # (K+1, nq) the figure's own qpos: world addresses qpos_adr to qpos_adr + nq - 1
+    qvel: np.ndarray          # (K+1, nv) the figure's own dofs: world addresses dof_adr to dof_adr + nv - 1
     body_pos: np.ndarray      # (K+1, n, 3) bone heads, world
     body_quat: np.ndarray     # (K+1, n, 4) bone frames, world
     wall_time: float
@@ -116,6 +116,8 @@ class SimResult:
     contacts: np.ndarray | None = None       # (K+1,) contacts with anything but the figure itself
     static_depth: np.ndarray | None = None   # (K+1,) deepest into fixed geometry (not the floor), m
     releases: tuple = ()      # (frame, "release"/"engage", reason)
+    qpos_adr: int = 0         # the world qpos address of qpos's first column (0 for a figure alone)
+    dof_adr: int = 0          # the world dof address of qvel's first column
 
     @property
     def settled_steps(self) -> int:
@@ -202,8 +204,11 @@ class Simulation:
         # Rows past K are for the settling after the range (a released figure coming to rest).
         self.settle_limit = int(round(settings.settle_time / reference.dt))
         rows = K + 1 + self.settle_limit
-        self.qpos = np.zeros((rows, self.model.nq))
-        self.qvel = np.zeros((rows, self.model.nv))
+        # The figure's own qpos and dofs only: in a scene's world every other figure and prop records its own.
+        self._q_span, self._v_span = own_span(humanoid)
+        self._own_qpos, self._own_qvel = self.data.qpos[self._q_span], self.data.qvel[self._v_span]
+        self.qpos = np.zeros((rows, len(self._own_qpos)))
+        self.qvel = np.zeros((rows, len(self._own_qvel)))
         self.body_pos = np.zeros((rows, n, 3))
         self.body_quat = np.zeros((rows, n, 4))
         # Per step: the root actuator's generalised force (world linear, local angular), its engagement
@@ -437,8 +442,8 @@ class Simulation:
         self._record(self.k)
 
     def _record(self, k: int) -> None:
-        self.qpos[k] = self._d_qpos
-        self.qvel[k] = self._d_qvel
+        self.qpos[k] = self._own_qpos
+        self.qvel[k] = self._own_qvel
         self.body_pos[k] = self._body_xpos()
         self.body_quat[k] = self._body_xquat()
         self.root_wrench[k] = self._root_actuator + self._root_force
@@ -1309,7 +1314,19 @@ class Simulation:
                          support_force=self.support_force[:n], contacts=self.contacts[:n],
                          static_depth=self.static_depth[:n],
                          releases=tuple((float(self.ref.frame_of_step(k)), what, why)
-                                        for k, what, why in self.release.events))
+                                        for k, what, why in self.release.events),
+                         qpos_adr=self._q_span.start, dof_adr=self._v_span.start)
+
+
+def own_span(h: Humanoid) -> tuple[slice, slice]:
+    """The world qpos and dof addresses of one figure (its free joint and ball joints), as two slices.
+
+    A figure's joints are one subtree of the world, so its addresses run on without a gap; the slices
+    span from the first to the last whatever the order.
+    """
+    q = np.concatenate([h.root_qpos, h.joint_qpos.ravel()])
+    v = np.concatenate([h.root_dofs, h.joint_dofs.ravel()])
+    return slice(int(q.min()), int(q.max()) + 1), slice(int(v.min()), int(v.max()) + 1)
 
 
 def _settle(characters: list, at_rest, limit: int, movers) -> int:
@@ -1401,7 +1418,7 @@ class IntervalTargets:
     root_quat: np.ndarray        # (K, 4)
     root_vel_local: np.ndarray   # (K, 6) linear and angular, in the target's frame
     root_vel_world: np.ndarray   # (K, 3) linear, world
-    qacc: np.ndarray             # (K, nv)
+    qacc: np.ndarray             # (K, nv) rows of world width; in a scene, a _WorldRows of the figure's own dofs
     # The same joint targets flat, (K, 4 (n-1)) and (K, 3 (n-1)): views, so edits to the above show.
     joint_quats_flat: np.ndarray = field(init=False, repr=False)
     joint_angvel_flat: np.ndarray = field(init=False, repr=False)
@@ -1416,10 +1433,13 @@ class IntervalTargets:
     def from_reference(cls, ref: Reference, h: Humanoid) -> IntervalTargets:
         K = max(ref.steps, 1)
         lo, hi = np.arange(K), np.minimum(np.arange(K) + 1, ref.steps)
-        qvel = np.zeros((ref.steps + 1, h.model.nv))
-        qvel[:, h.root_dofs[:3]] = ref.root_linvel
-        qvel[:, h.root_dofs[3:]] = ref.root_angvel
-        qvel[:, h.joint_dofs.ravel()] = ref.joint_angvel.reshape(ref.steps + 1, -1)
+        _, span = own_span(h)  # the capture's accelerations are the figure's own dofs: the rest stay zero
+        a = span.start
+        qvel = np.zeros((ref.steps + 1, span.stop - a))
+        qvel[:, h.root_dofs[:3] - a] = ref.root_linvel
+        qvel[:, h.root_dofs[3:] - a] = ref.root_angvel
+        qvel[:, h.joint_dofs.ravel() - a] = ref.joint_angvel.reshape(ref.steps + 1, -1)
+        qacc = np.concatenate([(qvel[hi] - qvel[lo]) / ref.dt, np.zeros((1, span.stop - a))])
         root_quat = quat.slerp(ref.root_quat[lo], ref.root_quat[hi], 0.5)
         linvel = 0.5 * (ref.root_linvel[lo] + ref.root_linvel[hi])
         # One more row, past the range: the last pose held still, for settling after it.
@@ -1436,8 +1456,28 @@ class IntervalTargets:
                                                            0.5 * (ref.root_angvel[lo] + ref.root_angvel[hi])],
                                                           axis=1), zeros((1, 6))]),
             root_vel_world=np.concatenate([linvel, zeros((1, 3))]),
-            qacc=np.concatenate([(qvel[hi] - qvel[lo]) / ref.dt, zeros((1, h.model.nv))]),
+            qacc=qacc if qacc.shape[1] == h.model.nv else _WorldRows(qacc, a, h.model.nv),
         )
+
+
+class _WorldRows:
+    """Rows of world width (``rows[k]``, nv) of which only one figure's dofs are not zero, stored as those.
+
+    Row ``k`` is written into one buffer and handed out: read it before asking for the next. In a scene of
+    N figures this keeps N per-step tables of one figure's width instead of N of the whole world's.
+    """
+
+    def __init__(self, own: np.ndarray, adr: int, width: int) -> None:
+        self.own = own
+        self._row = np.zeros(width)
+        self._own_row = self._row[adr:adr + own.shape[1]]
+
+    def __len__(self) -> int:
+        return len(self.own)
+
+    def __getitem__(self, k: int) -> np.ndarray:
+        self._own_row[:] = self.own[k]
+        return self._row
 
 
 class SceneSimulation:

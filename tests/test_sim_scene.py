@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from sim_fixtures import clip_capture, sim
 
-from stunt_double.sim import pipeline, quat
+from stunt_double.sim import humanoid, pipeline, quat
 from stunt_double.sim.schedule import Impulse, StrengthSchedule
 from stunt_double.sim.world import Collider
 
@@ -203,6 +203,45 @@ def test_two_figures_collide_but_not_with_themselves():
     print(f"walker meets a standing figure: {cross} contact-steps between them, {self_contacts} self-contacts; "
           f"the standing one is pushed {np.linalg.norm(stood[-1] - stood[0]):.2f} m")
     assert self_contacts == 0 and cross > 0
+
+
+def _shifted(cap, shift, **settings):
+    skel = cap.skeleton
+    return pipeline.CharacterInput(skel.__class__(
+        names=skel.names, parents=skel.parents, heads=skel.heads + shift, tails=skel.tails + shift,
+        rest_rotations=skel.rest_rotations), cap.frames, cap.fps, cap.world_rot, cap.world_heads + shift,
+        sim.SimSettings(**settings))
+
+
+def _own_bytes(c) -> int:
+    """Bytes of the arrays a figure's simulation owns (itself, its targets, its reference; views not counted)."""
+    parts = [c, c.targets, c.ref] + ([c.targets.qacc] if not isinstance(c.targets.qacc, np.ndarray) else [])
+    return sum(v.nbytes for p in parts for v in vars(p).values() if isinstance(v, np.ndarray) and v.flags.owndata)
+
+
+def test_a_figure_holds_its_own_dofs_only():
+    """A figure of a three-figure world with a prop holds what it holds alone: its own qpos and dofs, recorded
+    and measured from its place in the world."""
+    cap = clip_capture("walk", "unity", duration=1.0)
+    box = Collider("box", "DYNAMIC", "BOX", size=(0.15, 0.15, 0.15), position=(3.0, 0.0, 0.15), mass=3.0)
+    alone = pipeline.prepare_scene([character(cap)], cap.frame_start, cap.frame_end)
+    three = pipeline.prepare_scene([_shifted(cap, np.array([x, 0.0, 0.0])) for x in (0.0, 1.5, -1.5)],
+                                   cap.frame_start, cap.frame_end, [box])
+    alone.run()
+    three.run()
+    solo = alone.characters[0].result()
+    assert three.model.nq > 3 * solo.qpos.shape[1]
+    for c in three.characters:
+        res = c.result()
+        assert res.qpos.shape[1:] == solo.qpos.shape[1:] and res.qvel.shape[1:] == solo.qvel.shape[1:]
+        assert res.qpos_adr == c.h.root_qpos[0] and res.dof_adr == c.h.root_dofs[0]
+        q = three.data.qpos[res.qpos_adr:res.qpos_adr + res.qpos.shape[1]]
+        np.testing.assert_array_equal(res.qpos[-1], q)  # the last row is the world's state now
+        feet = c.h.foot_geoms
+        np.testing.assert_array_equal(humanoid.geom_bottoms_along(three.model, res.qpos[-1:], feet, res.qpos_adr),
+                                      humanoid.geom_bottoms_along(three.model, three.data.qpos[None], feet))
+        assert len(c.targets.qacc[0]) == three.model.nv
+        assert _own_bytes(c) <= 1.02 * _own_bytes(alone.characters[0])
 
 
 def test_opt_in_limb_collisions():

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
 import subprocess
 import sys
 import tempfile
@@ -32,10 +31,12 @@ BOX_ROWS = 4   # boxes per column of the wall
 
 def peak_mb() -> float:
     """This process's peak resident set so far, MB (Linux reports KiB)."""
+    import resource  # POSIX only: tests import build() from here on every platform
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def current_mb() -> float:
+    import resource
     with open("/proc/self/statm") as fh:
         return int(fh.read().split()[1]) * resource.getpagesize() / 2**20
 
