@@ -15,6 +15,7 @@ import weakref
 import bench_memory
 import bpy
 import numpy as np
+import pytest
 
 RUN_KINDS = {"SimulationJob", "SceneJob", "Simulation", "SceneSimulation", "Humanoid", "Reference", "Run",
              "SimResult", "RigSamples"}
@@ -35,8 +36,9 @@ def traced_peak(start: int, end: int) -> int:
         tracemalloc.stop()
 
 
-def test_nothing_of_a_finished_run_stays_alive(empty_file, tmp_path, addon):
-    first, start, end = bench_memory.build(tmp_path, 2, 2, 1.0)
+@pytest.mark.parametrize("figures, boxes", [(1, 0), (2, 2)])
+def test_nothing_of_a_finished_run_stays_alive(empty_file, tmp_path, addon, figures, boxes):
+    first, start, end = bench_memory.build(tmp_path, figures, boxes, 1.0)
     # Without the cycle collector: what a run leaves must go when its last reference does, not at some later
     # collection.
     gc.collect()
@@ -56,7 +58,8 @@ def test_nothing_of_a_finished_run_stays_alive(empty_file, tmp_path, addon):
         runner = importlib.import_module(addon.__name__ + ".addon.runner")
         job, _ = runner.run(bpy.context.scene, first, start, end, runner.settings_from_props(first.stunt_double),
                             report=lambda _message: None)
-        held = [weakref.ref(job.scene_job), weakref.ref(job.sim)] + [weakref.ref(c) for c in job.sim.characters]
+        assert (job.scene_job is not None) == (figures + boxes > 1)
+        held = [weakref.ref(o) for o in (job, job.sim, *getattr(job.sim, "characters", ()))]
         del job
         kept = [r() for r in held if r() is not None]
     finally:
