@@ -660,13 +660,17 @@ def trajectory_qpos(model: mujoco.MjModel, root_qpos: np.ndarray, joint_qpos: np
     return rows
 
 
-def geom_bottoms_along(model: mujoco.MjModel, qpos_rows: np.ndarray, geoms) -> np.ndarray:
+def geom_bottoms_along(model: mujoco.MjModel, qpos_rows: np.ndarray, geoms, qpos_adr: int = 0) -> np.ndarray:
     """Lowest world z of ``geoms`` at every qpos row, (K, len(geoms)).
+
+    The rows may be one figure's own qpos, from world address ``qpos_adr`` on (the rest of the world
+    stays at qpos0): its geoms' places depend on nothing else.
 
     Args:
         model: the compiled model.
-        qpos_rows: (K, nq) full qpos rows.
+        qpos_rows: (K, nq) full qpos rows, or (K, n) one figure's own from ``qpos_adr``.
         geoms: geom ids (boxes, capsules or spheres).
+        qpos_adr: where the rows' first column sits in the world's qpos.
 
     Returns:
         (K, len(geoms)) lowest z of each geom per row, world, m.
@@ -674,8 +678,9 @@ def geom_bottoms_along(model: mujoco.MjModel, qpos_rows: np.ndarray, geoms) -> n
     data = mujoco.MjData(model)
     geoms = np.asarray(geoms, dtype=int)
     out = np.empty((len(qpos_rows), len(geoms)))
+    own = data.qpos[qpos_adr:qpos_adr + np.shape(qpos_rows)[1]]
     for k, q in enumerate(qpos_rows):
-        data.qpos[:] = q
+        own[:] = q
         mujoco.mj_kinematics(model, data)
         out[k] = geom_bottoms(model, data, geoms)
     return out

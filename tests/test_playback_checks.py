@@ -270,15 +270,12 @@ def test_exact_shapes_known_depths():
     assert pc.exact_penetration_by_shape(clear, wall)[0][1][0] == 0.0
 
 
-def test_exact_shapes_are_the_runs_own(empty_file, shared_data, scene_job):
+def test_exact_shapes_are_the_runs_own(empty_file, shared_data, run_scene):
     """On a real bake the shapes placed by the played bones are where the run had its geoms."""
     import demo_scenes
     built = demo_scenes.scene_wall(shared_data)
     scene = bpy.context.scene
-    scene.frame_start, scene.frame_end = built.start, built.end
-    demo_scenes.select(built.armature)
-    assert bpy.ops.stunt_double.simulate_range(frame_start=built.start, frame_end=built.end) == {'FINISHED'}
-    character = scene_job.last_job.sim.characters[0]
+    character = run_scene(built).sim.characters[0]
     run = character.result()
     frames = np.arange(built.start + 8, built.end - 12)  # past the blend-in, before the recover window
     track = pc.sample(scene, frames, [built.armature]).armatures[built.armature.name]
