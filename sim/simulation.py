@@ -1455,6 +1455,12 @@ def own_span(h: Humanoid) -> tuple[slice, slice]:
 
     A figure's joints are one subtree of the world, so its addresses run on without a gap; the slices
     span from the first to the last whatever the order.
+
+    Args:
+        h: the figure.
+
+    Returns:
+        (qpos slice, dof slice) into the world's qpos and qvel.
     """
     q = np.concatenate([h.root_qpos, h.joint_qpos.ravel()])
     v = np.concatenate([h.root_dofs, h.joint_dofs.ravel()])
