@@ -114,7 +114,7 @@ def test_fit_height_crops_the_sky_of_a_long_walk(addon, walk, tmp_path):
     for i in range(4):
         # The same camera width: the figures cover as many pixels, and none is cut at the top or the bottom.
         assert fit.halves(i)[1].sum() == pytest.approx(full.halves(i)[1].sum(), rel=0.05)
-        body = fit.alpha[i][int(math.ceil(h * 0.12)) + 1:]
+        body = fit.alpha[i][int(math.ceil(h * 0.12)) + 1:] > 0.5  # as ``halves`` reads a silhouette
         assert not body[0].any() and not body[-1].any()
 
 
