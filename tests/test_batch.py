@@ -1,13 +1,15 @@
 """Batch bakes on Dask (issue 14): ``python -m stunt_double_batch batch`` on a real local cluster of 2
 workers and on a separately started ``dask scheduler`` / ``dask worker`` pair.
 
-The manifest mixes a shot made here (a .blend), library clips cut from the shared Bandai clips to 24
-frames (BVH, and one turned into glTF here), a shot naming a missing armature, a shot whose saved
-settings make the simulation diverge and a job with a bad setting. While it runs, the test kills one
-job's Blender process (SIGKILL): that job must be retried and complete. Checked: every output opens, the
-shot's bake is bit-identical to the single-shot CLI in this process, two jobs of the same clip bake
-bit-identically on whichever workers ran them (and on the separate worker), the failures carry their
-message while the rest complete, the summary lists every job, and a rerun skips the unchanged jobs.
+The manifest has 13 jobs: two shots made here (.blend files: two Bandai armatures in one, a CMU armature in
+the other), eight library clips cut short from the shared Bandai and CMU clips (BVH at 30 and 120 fps, and
+one turned into glTF here), a shot naming a missing armature, a shot whose saved settings make the
+simulation diverge and a job with a bad setting. While it runs, the test kills one job's Blender process
+(SIGKILL) and another job's Dask worker: both jobs must run again and complete. Checked: every output
+opens, every baked result is bit-identical to the single-shot CLI run in this process on the same input,
+two jobs of the same clip bake bit-identically on whichever workers ran them (and on the separate
+worker), the failures carry their message while the rest complete, the summary lists every job, and a
+rerun skips the unchanged jobs.
 
 dask comes from ``.venv/batch`` (``make test`` builds it; ``STUNT_DOUBLE_BATCH_SITE`` overrides), put on
 the path of the batch's own processes only, so this test process stays as it is.
@@ -34,6 +36,8 @@ from conftest import DIST, REPO
 import blender_env
 
 CLIP_FRAMES = 24
+CMU_FRAMES = 48  # 0.4 s at 120 fps
+CMU_SCALE = 0.056444  # the cgspeed clips' units to metres
 SETTINGS = {"blend_in": 3, "blend_out": 3, "recover_frames": 4}
 VICTIM = "walks/walk_normal_001"  # its first Blender process is killed mid-run
 WORKER_VICTIM = "walks/run_active_001"  # the Dask worker running it is killed mid-run
@@ -68,8 +72,8 @@ def _cut_bvh(src: Path, dst: Path, frames: int) -> Path:
     return dst
 
 
-def _import(path: Path):
-    bpy.ops.import_anim.bvh(filepath=str(path), global_scale=0.01, update_scene_fps=True,
+def _import(path: Path, scale: float = 0.01):
+    bpy.ops.import_anim.bvh(filepath=str(path), global_scale=scale, update_scene_fps=True,
                             update_scene_duration=True)
     return bpy.context.object
 
@@ -88,6 +92,13 @@ def workspace(tmp_path_factory, shared_data):
     clips.mkdir()
     for name in ("walk_normal_001", "run_active_001"):
         _cut_bvh(bandai / f"dataset-1_{name}.bvh", clips / f"{name}.bvh", CLIP_FRAMES)
+    for folder, names, source, frames in (
+            ("fights", ("dataset-1_kick_normal_001", "dataset-1_punch_normal_001"), bandai, CLIP_FRAMES),
+            ("cmu", ("02_01",), shared_data / "bvh" / "cmu_cgspeed_motionbuilder", CMU_FRAMES),
+            ("cmu", ("131_03",), shared_data / "bvh" / "cmu_cgspeed_3dsmax", CMU_FRAMES)):
+        (root / folder).mkdir(exist_ok=True)
+        for name in names:
+            _cut_bvh(source / f"{name}.bvh", root / folder / f"{name.replace('dataset-1_', '')}.bvh", frames)
     solo = root / "solo"
     solo.mkdir()
     _cut_bvh(bandai / "dataset-1_walk_normal_001.bvh", solo / "walk_normal_001.bvh", CLIP_FRAMES)
@@ -108,6 +119,12 @@ def workspace(tmp_path_factory, shared_data):
     sidekick.location.x = 3.0
     shot = root / "shot.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(shot))
+
+    # One CMU armature at 120 fps (the jump down from the playground), found without naming it.
+    bpy.ops.wm.read_homefile(use_empty=True)
+    _import(_cut_bvh(shared_data / "bvh" / "cmu_cgspeed_motionbuilder" / "01_14.bvh", root / "jump_src.bvh", 96),
+            CMU_SCALE).name = "Jumper"
+    bpy.ops.wm.save_as_mainfile(filepath=str(root / "jump.blend"))
 
     # Stiff undamped servos, saved on the armature: the run blows up (as in test_bad_input).
     synth = synth_bvh.write_bvh(synth_bvh.generate(motion="walk", duration=2.0, fps=30, naming="mixamo"),
@@ -134,6 +151,12 @@ end = 20
 joint_strength = 0.8
 
 [[shot]]
+name = "jump"
+blend = "jump.blend"
+start = 2
+end = 60
+
+[[shot]]
 name = "diverges"
 blend = "wild.blend"
 start = 2
@@ -153,6 +176,16 @@ scale = 0.01
 name = "again"
 clips = "solo/*.bvh"
 scale = 0.01
+
+[[library]]
+name = "fights"
+clips = "fights"
+scale = 0.01
+
+[[library]]
+name = "cmu"
+clips = "cmu/*.bvh"
+scale = {CMU_SCALE}
 
 [[library]]
 name = "gltf"
@@ -215,7 +248,19 @@ def first_run(workspace, batch_env):
     return {"code": proc.returncode, "stdout": stdout, "records": records, "killed": killed}
 
 
-OK_JOBS = {"hero", "walks/walk_normal_001", "walks/run_active_001", "again/walk_normal_001", "gltf/walk"}
+# How the single-shot CLI reproduces each job that bakes: shots (armatures in turn, extra options) and clips
+# (the clip file as the workspace cut it, its import scale; None: glTF).
+SHOTS = {"hero": ("shot.blend", ("Hero", "Sidekick"), ["--start", "2", "--end", "20", "--joint-strength", "0.8"]),
+         "jump": ("jump.blend", ("Jumper",), ["--start", "2", "--end", "60"])}
+CLIPS = {"walks/walk_normal_001": ("clips/walk_normal_001.bvh", 0.01),
+         "walks/run_active_001": ("clips/run_active_001.bvh", 0.01),
+         "again/walk_normal_001": ("solo/walk_normal_001.bvh", 0.01),
+         "fights/kick_normal_001": ("fights/kick_normal_001.bvh", 0.01),
+         "fights/punch_normal_001": ("fights/punch_normal_001.bvh", 0.01),
+         "cmu/02_01": ("cmu/02_01.bvh", CMU_SCALE),
+         "cmu/131_03": ("cmu/131_03.bvh", CMU_SCALE),
+         "gltf/walk": ("gl/walk.glb", None)}
+OK_JOBS = set(SHOTS) | set(CLIPS)
 FAILED_JOBS = {"missing_armature", "bad_setting/walk_normal_001", "diverges"}
 
 
@@ -283,41 +328,99 @@ def test_records_hold_settings_figures_and_versions(first_run, addon_module):
                 assert Path(png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_shot_bake_is_bit_identical_to_the_single_shot_cli(first_run, workspace, addon, tmp_path, capsys):
-    rec = first_run["records"]["hero"]
-    baked = Path(rec["outputs"]["blend"])
-    assert baked == workspace["out"] / "jobs" / "hero" / "shot.blend"  # under --out, the input untouched
+SINGLE_SHOT_OPTIONS = ["--blend-in", "3", "--blend-out", "3", "--recover-frames", "4"]  # SETTINGS, as options
+
+
+def _plain(value):
+    return value.to_list() if hasattr(value, "to_list") else value.to_dict() if hasattr(value, "to_dict") \
+        else float(value)
+
+
+def _bake(action_io, action) -> tuple[str, dict]:
+    """A bake as the record holds it: the keyframes' fingerprint and the bake's metadata (settings with the
+    blend-in and -out, tracking figures, glitches, releases), through JSON as the record went."""
+    meta = action.get("stunt_double")
+    return action_io.action_fingerprint(action), json.loads(json.dumps(meta.to_dict(), default=_plain))
+
+
+@pytest.mark.parametrize("job", sorted(SHOTS))
+def test_shot_bake_is_bit_identical_to_the_single_shot_cli(job, first_run, workspace, addon, tmp_path, capsys):
+    """The shot's input opened here, then `simulate` for each armature in turn, as `blender -b FILE -c
+    stunt_double simulate` would run (the later armatures in the file the earlier one saved)."""
+    rec = first_run["records"][job]
+    blend, armatures, options = SHOTS[job]
+    assert Path(rec["outputs"]["blend"]) == workspace["out"] / "jobs" / job / blend  # under --out
     action_io = importlib.import_module(addon.__name__ + ".addon.action_io")
     cli = importlib.import_module(addon.__name__ + ".addon.cli")
-
-    bpy.ops.wm.open_mainfile(filepath=str(baked))  # the output opens and holds both recorded bakes
-    for run in rec["armatures"]:
-        assert action_io.action_fingerprint(bpy.data.actions[run["action"]]) == run["bake_sha256"]
-
-    bpy.ops.wm.open_mainfile(filepath=str(workspace["shot"]))
+    bpy.ops.wm.open_mainfile(filepath=str(workspace["root"] / blend))
     assert not any(a.get("stunt_double") for a in bpy.data.actions)  # the input was never written
-    code = cli.main(["simulate", "--armature", "Hero", "--start", "2", "--end", "20", "--blend-in", "3",
-                     "--blend-out", "3", "--recover-frames", "4", "--joint-strength", "0.8",
-                     "--output", str(tmp_path / "cli.blend")])
-    assert code == 0, capsys.readouterr().err
-    single = bpy.data.actions["Hero_StuntDouble"]
-    assert action_io.action_fingerprint(single) == rec["armatures"][0]["bake_sha256"]
+    assert [r["armature"] for r in rec["armatures"]] == list(armatures)
+    for name, run in zip(armatures, rec["armatures"]):
+        code = cli.main(["simulate", "--armature", name, *options, *SINGLE_SHOT_OPTIONS,
+                         "--output", str(tmp_path / "cli.blend")])
+        assert code == 0, capsys.readouterr().err
+        assert _bake(action_io, bpy.data.actions[f"{name}_StuntDouble"]) == (run["bake_sha256"], run["meta"]), name
 
 
-def test_clip_bake_is_bit_identical_to_the_single_shot_cli(first_run, workspace, addon, tmp_path, capsys):
-    """A library clip: imported as an animator would (scene spans the clip), then the same command."""
-    rec = first_run["records"]["walks/run_active_001"]
+@pytest.mark.parametrize("job", sorted(CLIPS))
+def test_clip_bake_is_bit_identical_to_the_single_shot_cli(job, first_run, workspace, addon, tmp_path, capsys):
+    """A library clip: imported as an animator would (the clip's frame rate, the scene spanning the clip),
+    then the same command."""
+    rec = first_run["records"][job]
+    clip, scale = CLIPS[job]
     action_io = importlib.import_module(addon.__name__ + ".addon.action_io")
     cli = importlib.import_module(addon.__name__ + ".addon.cli")
     bpy.ops.wm.read_homefile(use_empty=True)
-    obj = _import(workspace["clips"] / "run_active_001.bvh")
     scene = bpy.context.scene
-    scene.frame_start, scene.frame_end = (int(f) for f in obj.animation_data.action.frame_range)
-    code = cli.main(["simulate", "--armature", obj.name, "--blend-in", "3", "--blend-out", "3",
-                     "--recover-frames", "4", "--output", str(tmp_path / "clip.blend")])
+    if scale is None:  # glTF keys are in seconds: the scene at the clip's 30 keys per second
+        scene.render.fps, scene.render.fps_base = 30, 1.0
+        bpy.ops.import_scene.gltf(filepath=str(workspace["root"] / clip))
+        obj = next(o for o in bpy.data.objects if o.type == 'ARMATURE')
+    else:
+        obj = _import(workspace["root"] / clip, scale)
+    scene.frame_start, scene.frame_end = (int(round(f)) for f in obj.animation_data.action.frame_range)
+    code = cli.main(["simulate", "--armature", obj.name, *SINGLE_SHOT_OPTIONS,
+                     "--output", str(tmp_path / "clip.blend")])
     assert code == 0, capsys.readouterr().err
-    assert action_io.action_fingerprint(bpy.data.actions[f"{obj.name}_StuntDouble"]) == \
-        rec["armatures"][0]["bake_sha256"]
+    run = rec["armatures"][0]
+    assert _bake(action_io, bpy.data.actions[f"{obj.name}_StuntDouble"]) == (run["bake_sha256"], run["meta"])
+
+
+def test_every_output_opens(first_run, workspace, addon):
+    """Every baked .blend opens with its recorded bakes; every clip imports back with its skeleton and
+    length; every contact sheet is a PNG."""
+    action_io = importlib.import_module(addon.__name__ + ".addon.action_io")
+    opened = 0
+    for job in sorted(OK_JOBS):
+        rec = first_run["records"][job]
+        outs = rec["outputs"]
+        if outs["blend"]:
+            bpy.ops.wm.open_mainfile(filepath=outs["blend"])
+            for run in rec["armatures"]:
+                assert _bake(action_io, bpy.data.actions[run["action"]]) == (run["bake_sha256"], run["meta"]), job
+            opened += 1
+        if outs["clip"]:
+            clip, scale = CLIPS[job]
+            bpy.ops.wm.read_homefile(use_empty=True)
+            src = workspace["root"] / clip
+            if scale is None:
+                bpy.ops.import_scene.gltf(filepath=outs["clip"])
+                obj = next(o for o in bpy.data.objects if o.type == 'ARMATURE')
+                assert len(obj.data.bones) == len(_glb_motion(src)[0]), job
+            else:
+                obj = _import(Path(outs["clip"]), scale)
+                joints = [ln.split()[1] for ln in src.read_text().splitlines()
+                          if ln.strip().startswith(("ROOT", "JOINT"))]
+                assert [b.name for b in obj.data.bones][:len(joints)] == joints, job
+                frames = int(src.read_text().split("Frames:")[1].split()[0])
+                assert f"Frames: {frames}\n" in Path(outs["clip"]).read_text(), job
+            lo, hi = obj.animation_data.action.frame_range
+            assert hi > lo, job  # it plays
+            opened += 1
+        assert len(outs["previews"]) == len(rec["armatures"]), job
+        for png in outs["previews"]:
+            assert Path(png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", png
+    assert opened == len(OK_JOBS)
 
 
 def test_library_clips_come_back_as_bvh_with_the_same_skeleton(first_run, workspace):
