@@ -66,7 +66,7 @@ $(VENV)/lint/.ready:
 
 # The shipped code only (what the zips hold); the rule set is [tool.ruff.lint] in pyproject.toml.
 lint: $(VENV)/lint/.ready
-	$(VENV)/lint/bin/ruff check __init__.py addon operators panels sim
+	$(VENV)/lint/bin/ruff check __init__.py addon operators panels sim stunt_double_batch
 
 dist/.built: $(VENV)/bpy50/.ready $(SOURCES)
 	$(PY50) tools/build_extension.py --blender-python $(PY50) --output-dir dist

@@ -28,7 +28,7 @@ def _addon(addon_path):
     import addon_utils
     import bpy
 
-    for mod in bpy.context.preferences.addons.keys():
+    for mod in bpy.context.preferences.addons.keys():  # noqa: SIM118 - iterating the collection gives Addons
         if mod == "stunt_double" or mod.endswith(".stunt_double"):
             return importlib.import_module(mod)
     for mod in addon_utils.modules(refresh=False):

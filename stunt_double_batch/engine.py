@@ -10,14 +10,13 @@ import time
 import uuid
 from pathlib import Path
 
-import dask  # noqa: F401  (ImportError here: the batch extra is missing)
+import dask  # ImportError here: the batch extra is missing
 
 from . import hashing, report, task
 from .manifest import Job
 
 
 def _versions() -> dict:
-    import dask
     import distributed
 
     return {"dask": dask.__version__, "distributed": distributed.__version__,
@@ -68,7 +67,6 @@ class Progress:
 
 
 def _client(workers: int | None, scheduler: str | None, stream):
-    import dask
     from distributed import Client, LocalCluster
 
     # A task whose worker dies is run once more, then reported (KilledWorker).
@@ -94,7 +92,7 @@ def _dashboard(client) -> str | None:
 
         # A plain library function, so a scheduler without this package can run it too.
         return client.dashboard_link if client.run_on_scheduler(importlib.util.find_spec, "bokeh") else None
-    except Exception:  # noqa: BLE001 - a link is a nicety
+    except Exception:  # a link is a nicety
         return None
 
 
@@ -154,6 +152,8 @@ def run(jobs: list[Job], out: Path, *, workers: int | None = None, scheduler: st
     progress.failed = sum(1 for s in statuses.values() if s == "failed")
     started = time.perf_counter()
     if todo:
+        import distributed
+
         client, cluster = _client(workers, scheduler, stream)
         try:
             where = scheduler or f"a local cluster of {len(client.scheduler_info()['workers'])} workers"
@@ -170,19 +170,21 @@ def run(jobs: list[Job], out: Path, *, workers: int | None = None, scheduler: st
             client.subscribe_topic(task.EVENT_TOPIC, _started)
             live: set[str] = set()
             threads, checked = 0, 0.0
-            futures = {}
+            pending = {}
             for job, digest in todo:
                 fut = client.submit(task.run_job, job, ctx, key=f"stunt-double-{job.id}-{digest[:12]}", pure=False)
-                futures[fut] = (job, digest)
-            pending = dict(futures)
+                pending[fut] = (job, digest)
             progress.show(force=True)
             while pending:
                 for fut in [f for f in pending if f.done()]:
                     job, digest = pending.pop(fut)
                     try:
                         rec = fut.result()
-                    except Exception as ex:  # noqa: BLE001 - KilledWorker and anything else: reported, not fatal
+                    except Exception as ex:  # KilledWorker and anything else: reported, not fatal
                         rec = _failed(job, f"{type(ex).__name__}: {ex}", attempts=2)
+                    # Let go of the result at once: a result still held on a worker that dies later is "lost"
+                    # to the scheduler, which would run the finished job again over its outputs.
+                    fut.release()
                     rec.update(content_hash=digest, versions={**versions, **_run_versions(rec)})
                     report.write_record(out, rec)
                     records[job.id], statuses[job.id] = rec, rec["status"]
@@ -206,13 +208,17 @@ def run(jobs: list[Job], out: Path, *, workers: int | None = None, scheduler: st
                         workers_info = client.scheduler_info()["workers"]
                         live = set(workers_info)
                         threads = sum(int(w.get("nthreads", 1)) for w in workers_info.values())
-                    except Exception:  # noqa: BLE001 - the count is a nicety
+                    except Exception:  # the count is a nicety
                         pass
                     checked = time.monotonic()
                 progress.running = min(threads, sum(1 for job, _ in pending.values()
                                                     if started_jobs.get(job.id) in live))
                 progress.show()
-                time.sleep(0.25)
+                # Back as soon as a job finishes (no polling delay on the batch's end), else in 0.25 s to redraw.
+                try:
+                    distributed.wait(list(pending), timeout=0.25, return_when="FIRST_COMPLETED")
+                except (TimeoutError, distributed.TimeoutError):
+                    pass
             progress.running = 0
         finally:
             client.close()

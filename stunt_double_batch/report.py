@@ -52,8 +52,8 @@ def row(record: dict, status: str | None = None) -> dict:
     out = record.get("outputs", {})
     return {
         "job": record["job"], "kind": record["kind"], "status": status or record["status"], "input": record["input"],
-        **{k: "" for k in ("armatures", "frames", "mean_error_mm", "max_error_mm", "foot_penetration_mm",
-                           "glitches")},
+        **dict.fromkeys(("armatures", "frames", "mean_error_mm", "max_error_mm", "foot_penetration_mm",
+                         "glitches"), ""),
         **figures(record),
         "wall_time_s": round(record.get("wall_time_s", 0.0), 2), "attempts": record.get("attempts", 0),
         "worker": record.get("worker") or "", "content_hash": record.get("content_hash", "")[:16],
@@ -82,10 +82,10 @@ def write_html(path: Path, rows: list[dict], records: dict[str, dict], title: st
     e = html.escape
     parts = [
         "<!DOCTYPE html><html><head><meta charset='utf-8'>", f"<title>{e(title)}</title>",
-        "<style>body{font:14px sans-serif;margin:1.5em}table{border-collapse:collapse}"
-        "td,th{border:1px solid #ccc;padding:4px 8px;vertical-align:top;text-align:left}"
-        ".ok{color:#070}.failed{color:#b00;font-weight:bold}.skipped{color:#666}"
-        "img{max-width:480px;display:block}</style></head><body>",
+        ("<style>body{font:14px sans-serif;margin:1.5em}table{border-collapse:collapse}"
+         "td,th{border:1px solid #ccc;padding:4px 8px;vertical-align:top;text-align:left}"
+         ".ok{color:#070}.failed{color:#b00;font-weight:bold}.skipped{color:#666}"
+         "img{max-width:480px;display:block}</style></head><body>"),
         f"<h1>{e(title)}</h1><p>{e(totals)}</p><table><tr>",
         "".join(f"<th>{e(c)}</th>" for c in ("job", "status", "tracking", "contact sheet", "details")), "</tr>",
     ]

@@ -302,6 +302,18 @@ def test_job_whose_worker_dies_runs_again_and_completes(first_run):
     assert not Path(f"/proc/{worker_pid}").exists()
 
 
+def test_no_job_runs_again_after_its_record(first_run, workspace):
+    """A worker that dies must not make Dask run the jobs it had finished once more (their results held on
+    it): nothing in a job's folder is newer than its record, and the record's log is there."""
+    for job, rec in first_run["records"].items():
+        folder = workspace["out"] / "jobs" / job
+        written = (folder / "record.json").stat().st_mtime
+        later = [p.name for p in folder.iterdir() if p.is_file() and p.stat().st_mtime > written]
+        assert not later, (job, later)
+        if rec["status"] == "ok" or rec.get("exit_code") is not None:
+            assert Path(rec["outputs"]["log"]).is_file(), job
+
+
 def test_records_hold_settings_figures_and_versions(first_run, addon_module):
     rec = first_run["records"]["hero"]
     assert rec["settings"] == {**SETTINGS, "joint_strength": 0.8}
@@ -517,12 +529,13 @@ def test_rerun_skips_unchanged_jobs(first_run, workspace, batch_env):
     proc = _batch(batch_env, workspace["manifest"], "--workers", "2", "--out", out)
     stdout, _ = proc.communicate(timeout=600)
     assert proc.returncode == 1, stdout  # the failures are tried again and fail again
-    assert f"{len(FAILED_JOBS)} job(s) to run" in stdout and f"{len(OK_JOBS)} unchanged job(s) skipped" in stdout, stdout
+    assert f"{len(FAILED_JOBS)} job(s) to run" in stdout, stdout
+    assert f"{len(OK_JOBS)} unchanged job(s) skipped" in stdout, stdout
     for job, text in before.items():
         assert (out / "jobs" / job / "record.json").read_text() == text
     with open(out / "summary.csv", newline="") as fh:
         rows = {r["job"]: r["status"] for r in csv.DictReader(fh)}
-    assert rows == {**{j: "skipped" for j in OK_JOBS}, **{j: "failed" for j in FAILED_JOBS}}
+    assert rows == {**dict.fromkeys(OK_JOBS, "skipped"), **dict.fromkeys(FAILED_JOBS, "failed")}
 
 
 def test_same_manifest_on_a_separately_started_scheduler(workspace, batch_env, first_run, tmp_path):
@@ -586,7 +599,7 @@ def test_two_jobs_writing_one_file_are_refused(workspace):
 
     clash = _write_manifest(workspace["root"] / "clash.toml", '[[shot]]\nname = "a"\nblend = "shot.blend"\n'
                             '[[shot]]\nname = "b"\nblend = "shot.blend"\n')
-    with pytest.raises(manifest.ManifestError, match="would both write .*shot_stunt_double.blend"):
+    with pytest.raises(manifest.ManifestError, match=r"would both write .*shot_stunt_double\.blend"):
         manifest.load(clash)
     jobs, out = manifest.load(clash, workspace["root"] / "elsewhere")  # under --out each has its own folder
     assert [j.output for j in jobs] == [str(out / "jobs" / n / "shot.blend") for n in ("a", "b")]
