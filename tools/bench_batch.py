@@ -3,19 +3,28 @@
 A 12-job manifest (10 library clips cut from the shared Bandai and CMU clips, 2 shot .blend files made
 here) is baked three ways, every job in a fresh Blender process as the batch runs it:
 
-- single: each job's Blender process started by hand, one after the other (what a shell loop of
-  single-shot commands costs);
-- ``stunt-double batch --workers 1`` and ``--workers 2`` (``--force``, so nothing is skipped);
-- the 2-worker batch once more without ``--force``: every job is unchanged and skipped.
+- single: each job's own process started by hand, one after the other, exactly the command the batch
+  task starts (``blender_task.py SPEC``, the single-shot ``simulate`` code on the pip ``bpy`` module), with
+  the same environment (one BLAS thread): what a shell loop of single-shot commands costs;
+- ``stunt-double batch --workers 1`` and ``--workers 2`` (``--force``, so nothing is skipped).
 
-overhead = (batch with 1 worker - single) / single: the cost of Dask, hashing and the records per job.
-The last line printed is ``batch: throughput 2 workers / 1 worker = X.XX, overhead Y %``.
+The three are interleaved, ``--rounds`` times (default 3) in a rotating order, so load from other
+processes on the machine falls on all of them alike; the figures are medians over the rounds. Each run
+also records the CPU time it used (its processes and their children) and the CPU time every other
+process on the machine used meanwhile (``/proc/stat`` minus ours), printed as "other load" in cores.
+At the end the 2-worker batch runs once more without ``--force``: every job is unchanged and skipped.
+
+overhead = (batch with 1 worker - single) / single, wall time, whole batch (cluster start and stop,
+hashing, records, summary and the tasks); the CPU-time overhead is printed beside it.
+The last line printed is ``batch: throughput 2 workers / 1 worker = X.XX, overhead Y %`` (medians).
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -92,62 +101,121 @@ def batch_env() -> dict:
     return {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), site])}
 
 
-def run_single(manifest: Path, out: Path, env: dict) -> float:
-    """Every job's Blender process in turn, by hand: the single-shot baseline."""
+class Meter:
+    """Wall time, our CPU time (children included) and the other processes' CPU time over a run."""
+
+    def __enter__(self):
+        self.wall0, self.cpu0, self.busy0 = time.perf_counter(), _our_cpu(), _machine_busy()
+        return self
+
+    def __exit__(self, *exc):
+        self.wall = time.perf_counter() - self.wall0
+        self.cpu = _our_cpu() - self.cpu0
+        busy = _machine_busy() - self.busy0
+        self.other = max(busy - self.cpu, 0.0) / self.wall if self.wall > 0 else 0.0  # cores
+        return False
+
+
+def _our_cpu() -> float:
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def _machine_busy() -> float:
+    """CPU seconds every process on the machine has used (user, nice, system, irq, softirq), from /proc/stat."""
+    try:
+        with open("/proc/stat") as fh:
+            fields = [int(v) for v in fh.readline().split()[1:]]
+    except OSError:
+        return 0.0
+    return sum(fields[i] for i in (0, 1, 2, 5, 6)) / os.sysconf("SC_CLK_TCK")
+
+
+def run_single(manifest: Path, out: Path, env: dict) -> Meter:
+    """Every job's process in turn, by hand: the single-shot baseline, in the batch task's environment."""
     jobs, _ = manifest_mod.load(manifest, out)
     ctx = {"out_dir": str(out), "blender": None, "python": sys.executable, "addon_path": str(REPO)}
-    t = time.perf_counter()
-    for job in jobs:
-        job_dir = out / "jobs" / job.id
-        job_dir.mkdir(parents=True, exist_ok=True)
-        for target in (job.output, job.clip_output):
-            if target:
-                Path(target).parent.mkdir(parents=True, exist_ok=True)
-        cmds, spec = task.commands(job, ctx, job_dir, job_dir / "spec.json")
-        (job_dir / "spec.json").write_text(json.dumps(spec))
-        for cmd in cmds:
-            proc = subprocess.run(cmd, env={**env, **task.THREAD_ENV}, stdout=subprocess.DEVNULL,
-                                  stderr=subprocess.STDOUT)
-            if proc.returncode != 0:
-                sys.exit(f"bench_batch: single-shot run of {job.id} failed ({proc.returncode})")
-    return time.perf_counter() - t
+    child_env = {**env, **task.THREAD_ENV}
+    with Meter() as m:
+        for job in jobs:
+            job_dir = out / "jobs" / job.id
+            job_dir.mkdir(parents=True, exist_ok=True)
+            for target in (job.output, job.clip_output):
+                if target:
+                    Path(target).parent.mkdir(parents=True, exist_ok=True)
+            cmds, spec = task.commands(job, ctx, job_dir, job_dir / "spec.json")
+            (job_dir / "spec.json").write_text(json.dumps(spec))
+            for cmd in cmds:
+                proc = subprocess.run(cmd, env=child_env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+                if proc.returncode != 0:
+                    sys.exit(f"bench_batch: single-shot run of {job.id} failed ({proc.returncode})")
+    return m
 
 
-def run_batch(manifest: Path, out: Path, env: dict, workers: int, force: bool = True) -> float:
-    t = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "stunt_double_batch", "batch", str(manifest), "--workers",
-                           str(workers), "--out", str(out)] + (["--force"] if force else []), env=env,
-                          capture_output=True, text=True)
-    wall = time.perf_counter() - t
+def run_batch(manifest: Path, out: Path, env: dict, workers: int, force: bool = True) -> Meter:
+    with Meter() as m:
+        proc = subprocess.run([sys.executable, "-m", "stunt_double_batch", "batch", str(manifest), "--workers",
+                               str(workers), "--out", str(out)] + (["--force"] if force else []), env=env,
+                              capture_output=True, text=True)
     if proc.returncode != 0:
         sys.exit(f"bench_batch: the batch with {workers} worker(s) failed:\n{proc.stdout}{proc.stderr}")
-    print("   " + proc.stdout.strip().splitlines()[-2])
-    return wall
+    m.in_tasks = sum(json.loads(p.read_text())["wall_time_s"] for p in (out / "jobs").rglob("record.json"))
+    return m
+
+
+def _median(values: list[float]) -> float:
+    return statistics.median(values)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=2.0, help="capture seconds per job (default 2)")
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds of the three runs (default 3)")
     args = parser.parse_args()
     env = batch_env()
+    kinds = ("single", "1 worker", "2 workers")
+    runs: dict[str, list[Meter]] = {k: [] for k in kinds}
     with tempfile.TemporaryDirectory(prefix="stunt_double_bench_batch_") as tmp:
         root = Path(tmp)
         manifest = build(root, args.seconds)
         jobs, _ = manifest_mod.load(manifest, root / "single")
-        print(f"bench-batch: {len(jobs)} jobs ({sum(j.kind == 'shot' for j in jobs)} shots, "
-              f"{sum(j.kind == 'clip' for j in jobs)} library clips), {args.seconds:g} s of capture each")
-        single = run_single(manifest, root / "single", env)
-        print(f"single-shot processes in turn: {single:.1f} s ({len(jobs) / single * 60:.1f} jobs/min)")
-        one = run_batch(manifest, root / "w1", env, 1)
-        in_tasks = sum(json.loads(p.read_text())["wall_time_s"] for p in (root / "w1" / "jobs").rglob("record.json"))
-        print(f"batch, 1 worker:  {one:.1f} s ({len(jobs) / one * 60:.1f} jobs/min): {in_tasks:.1f} s in the "
-              f"tasks ({(in_tasks - single) / single * 100:+.0f} % against single), {one - in_tasks:.1f} s for "
-              "the cluster's start and stop, hashing and the summary")
-        two = run_batch(manifest, root / "w2", env, 2)
-        print(f"batch, 2 workers: {two:.1f} s ({len(jobs) / two * 60:.1f} jobs/min)")
+        n = len(jobs)
+        print(f"bench-batch: {n} jobs ({sum(j.kind == 'shot' for j in jobs)} shots, "
+              f"{sum(j.kind == 'clip' for j in jobs)} library clips), {args.seconds:g} s of capture each, "
+              f"{args.rounds} interleaved round(s) on {os.cpu_count()} cores")
+        for r in range(args.rounds):
+            order = kinds[r % 3:] + kinds[:r % 3]
+            for kind in order:
+                if kind == "single":
+                    m = run_single(manifest, root / "single", env)
+                else:
+                    workers = 1 if kind == "1 worker" else 2
+                    m = run_batch(manifest, root / f"w{workers}", env, workers)
+                runs[kind].append(m)
+                extra = f", {m.in_tasks:.1f} s in the tasks" if kind != "single" else ""
+                print(f"  round {r + 1} {kind:>9}: {m.wall:5.1f} s wall ({n / m.wall * 60:4.1f} jobs/min), "
+                      f"{m.cpu:5.1f} s CPU{extra}; other load {m.other:.2f} cores", flush=True)
         again = run_batch(manifest, root / "w2", env, 2, force=False)
-        print(f"rerun, nothing changed: {again:.1f} s ({again / two * 100:.0f} % of the first run)")
-    print(f"batch: throughput 2 workers / 1 worker = {one / two:.2f}, overhead {(one - single) / single * 100:.0f} %")
+    wall = {k: _median([m.wall for m in v]) for k, v in runs.items()}
+    cpu = {k: _median([m.cpu for m in v]) for k, v in runs.items()}
+    other = _median([m.other for v in runs.values() for m in v])
+    ratios = [a.wall / b.wall for a, b in zip(runs["1 worker"], runs["2 workers"])]
+    overheads = [(a.wall - s.wall) / s.wall * 100 for a, s in zip(runs["1 worker"], runs["single"])]
+    in_tasks = _median([m.in_tasks for m in runs["1 worker"]])
+    print(f"single-shot processes in turn: {wall['single']:.1f} s ({n / wall['single'] * 60:.1f} jobs/min, "
+          f"{wall['single'] / n:.2f} s per job), {cpu['single']:.1f} s CPU")
+    print(f"batch, 1 worker:  {wall['1 worker']:.1f} s ({n / wall['1 worker'] * 60:.1f} jobs/min), "
+          f"{cpu['1 worker']:.1f} s CPU; {in_tasks:.1f} s in the tasks, "
+          f"{wall['1 worker'] - in_tasks:.1f} s for the cluster's start and stop, hashing and the summary")
+    print(f"batch, 2 workers: {wall['2 workers']:.1f} s ({n / wall['2 workers'] * 60:.1f} jobs/min), "
+          f"{cpu['2 workers']:.1f} s CPU")
+    print(f"per round: ratio {', '.join(f'{x:.2f}' for x in ratios)}; overhead "
+          f"{', '.join(f'{x:+.0f} %' for x in overheads)}; other processes' load (median) {other:.2f} cores")
+    cpu_overhead = (cpu["1 worker"] - cpu["single"]) / cpu["single"] * 100
+    print(f"CPU-time overhead, 1 worker against single: {cpu_overhead:+.0f} %")
+    print(f"rerun, nothing changed: {again.wall:.1f} s ({again.wall / wall['2 workers'] * 100:.0f} % of the "
+          "2-worker run)")
+    print(f"batch: throughput 2 workers / 1 worker = {_median(ratios):.2f}, overhead {_median(overheads):.0f} %")
 
 
 if __name__ == "__main__":
