@@ -7,12 +7,28 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import shutil
+import subprocess
 import sys
 
 from . import manifest
 
 PROG = "stunt-double"
+# Shots run `blender -b FILE -c stunt_double simulate`: command-line commands (-c) came with Blender 4.2,
+# as did the extension platform and the exporters' options the clip tasks use.
+MIN_BLENDER = (4, 2)
+
+
+def blender_version(path: str) -> tuple[int, int] | None:
+    """(major, minor) from ``blender --version``, or None when it does not say."""
+    try:
+        out = subprocess.run([path, "--version"], capture_output=True, text=True, timeout=120,
+                             stdin=subprocess.DEVNULL).stdout
+    except (OSError, subprocess.SubprocessError):
+        return None
+    found = re.search(r"^Blender (\d+)\.(\d+)", out, re.MULTILINE)
+    return (int(found[1]), int(found[2])) if found else None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -58,6 +74,15 @@ def main(argv: list[str] | None = None) -> int:
         blender = shutil.which(args.blender) or args.blender
         if not (os.path.isfile(blender) and os.access(blender, os.X_OK)):
             print(f"{PROG}: error: --blender {args.blender}: not an executable", file=sys.stderr)
+            return 2
+        version = blender_version(blender)
+        if version is None:
+            print(f"{PROG}: error: --blender {args.blender}: `{blender} --version` does not name a Blender version",
+                  file=sys.stderr)
+            return 2
+        if version < MIN_BLENDER:
+            print(f"{PROG}: error: --blender {args.blender} is Blender {version[0]}.{version[1]}; the batch needs "
+                  f"Blender {MIN_BLENDER[0]}.{MIN_BLENDER[1]} or later (`blender -c stunt_double`)", file=sys.stderr)
             return 2
     try:
         jobs, out = manifest.load(args.manifest, args.out)

@@ -593,6 +593,28 @@ def test_bad_manifest_is_refused_before_anything_runs(workspace, batch_env, tmp_
     assert not (tmp_path / "bad_batch").exists()
 
 
+def test_a_blender_older_than_4_2_is_refused(workspace, batch_env, tmp_path):
+    """`--blender` with Debian's Blender 3.4: shots need `blender -c` (4.2+), so the batch refuses it up front
+    with the version it found, before any job runs. (No 4.2+ binary here to bake through: the binary mode's
+    bakes are not run by this suite.)"""
+    import shutil
+
+    blender = shutil.which("blender")
+    if blender is None:
+        pytest.skip("no blender binary on PATH")
+    sys.path.insert(0, str(REPO))
+    from stunt_double_batch import cli
+
+    version = cli.blender_version(blender)
+    if version is None or version >= cli.MIN_BLENDER:
+        pytest.skip(f"{blender} is Blender {version}: this test needs one older than 4.2")
+    proc = _batch(batch_env, workspace["manifest"], "--blender", blender, "--out", tmp_path / "old")
+    stdout, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 2, stdout
+    assert f"is Blender {version[0]}.{version[1]}; the batch needs Blender 4.2 or later" in stdout
+    assert not (tmp_path / "old").exists()
+
+
 def test_two_jobs_writing_one_file_are_refused(workspace):
     sys.path.insert(0, str(REPO))
     from stunt_double_batch import manifest
