@@ -99,7 +99,8 @@ def _dashboard(client) -> str | None:
 def _failed(job: Job, message: str, attempts: int = 0) -> dict:
     return {"job": job.id, "kind": job.kind, "status": "failed", "message": message, "exit_code": None,
             "input": job.input, "outputs": {}, "settings": job.settings, "import_settings": job.import_settings,
-            "range": [job.start, job.end], "armatures": [], "attempts": attempts, "wall_time_s": 0.0}
+            "range": [job.start, job.end], "armatures": [], "attempts": attempts, "wall_time_s": 0.0,
+            "cpu_time_s": 0.0}
 
 
 def _reusable(out: Path, job: Job, digest: str) -> dict | None:

@@ -9,8 +9,8 @@ import os
 from pathlib import Path
 
 COLUMNS = ["job", "kind", "status", "input", "armatures", "frames", "mean_error_mm", "max_error_mm",
-           "foot_penetration_mm", "glitches", "wall_time_s", "attempts", "worker", "content_hash", "output",
-           "message"]
+           "foot_penetration_mm", "glitches", "wall_time_s", "cpu_time_s", "attempts", "worker", "content_hash",
+           "output", "message"]
 
 
 def record_path(out: Path, job_id: str) -> Path:
@@ -55,7 +55,8 @@ def row(record: dict, status: str | None = None) -> dict:
         **dict.fromkeys(("armatures", "frames", "mean_error_mm", "max_error_mm", "foot_penetration_mm",
                          "glitches"), ""),
         **figures(record),
-        "wall_time_s": round(record.get("wall_time_s", 0.0), 2), "attempts": record.get("attempts", 0),
+        "wall_time_s": round(record.get("wall_time_s", 0.0), 2), "cpu_time_s": round(record.get("cpu_time_s", 0.0), 2),
+        "attempts": record.get("attempts", 0),
         "worker": record.get("worker") or "", "content_hash": record.get("content_hash", "")[:16],
         "output": out.get("clip") or out.get("blend") or "", "message": record.get("message", ""),
     }

@@ -23,6 +23,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -103,15 +104,38 @@ def _last_error(log: Path, code: int) -> str:
     return f"the Blender process exited with code {code}: {tail[0].strip()}"
 
 
+def _wait(proc: subprocess.Popen, deadline: float | None) -> tuple[int | None, float]:
+    """(exit code, or None when the deadline killed it; the process's CPU seconds, user and system)."""
+    expired = threading.Event()
+
+    def _expire() -> None:
+        expired.set()
+        proc.kill()
+
+    timer = None
+    if deadline is not None:
+        timer = threading.Timer(max(deadline - time.monotonic(), 0.0), _expire)
+        timer.daemon = True
+        timer.start()
+    try:
+        _, status, usage = os.wait4(proc.pid, 0)
+    finally:
+        if timer is not None:
+            timer.cancel()
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    return (None if expired.is_set() else proc.returncode), usage.ru_utime + usage.ru_stime
+
+
 def _attempt(cmds: list[list[str]], job_dir: Path, n: int, timeout: float,
-             client_env: dict | None = None) -> tuple[int, str, bool]:
-    """Run one attempt's processes; (exit code, message, crashed)."""
+             client_env: dict | None = None) -> tuple[int, str, bool, float]:
+    """Run one attempt's processes; (exit code, message, crashed, their CPU seconds)."""
     log = job_dir / f"attempt-{n}.log"
     env = {**os.environ, **THREAD_ENV}
     # The Dask nanny sets MALLOC_TRIM_THRESHOLD_ for its worker; inherited, it slows Blender's allocations.
     env.pop("MALLOC_TRIM_THRESHOLD_", None)
     env.update(client_env or {})
     deadline = time.monotonic() + timeout if timeout > 0 else None
+    cpu = 0.0
     with log.open("w", encoding="utf-8") as fh:
         for cmd in cmds:
             fh.write("$ " + " ".join(cmd) + "\n")
@@ -119,17 +143,15 @@ def _attempt(cmds: list[list[str]], job_dir: Path, n: int, timeout: float,
             proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
                                     preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
             (job_dir / f"attempt-{n}.pid").write_text(str(proc.pid))
-            try:
-                code = proc.wait(timeout=None if deadline is None else max(deadline - time.monotonic(), 0.01))
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-                return -9, f"timed out after {timeout:g} s", False
+            code, used = _wait(proc, deadline)
+            cpu += used
+            if code is None:
+                return -9, f"timed out after {timeout:g} s", False, cpu
             if code != 0:
                 break
     if code == 0:
-        return 0, "", False
-    return code, _last_error(log, code), code < 0 or code not in (1, 2)
+        return 0, "", False, cpu
+    return code, _last_error(log, code), code < 0 or code not in (1, 2), cpu
 
 
 def release(run: dict) -> dict:
@@ -182,11 +204,12 @@ def run_job(job: Job, ctx: dict) -> dict:
     cmds, spec = commands(job, ctx, job_dir, spec_path)
     spec_path.write_text(json.dumps(spec, indent=1))
 
-    attempts, code, message = 0, 1, ""
+    attempts, code, message, cpu = 0, 1, "", 0.0
     for n in range(1, MAX_ATTEMPTS + 1):
         attempts = n
-        code, message, crashed = _attempt(cmds, job_dir, n, float(job.options.get("timeout", 0.0)),
-                                          ctx.get("env"))
+        code, message, crashed, used = _attempt(cmds, job_dir, n, float(job.options.get("timeout", 0.0)),
+                                                ctx.get("env"))
+        cpu += used
         if not crashed:
             break
     runs = []
@@ -210,6 +233,7 @@ def run_job(job: Job, ctx: dict) -> dict:
         "armatures": runs, "attempts": attempts, "worker_restarts": restarts,
         "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(started)),
         "wall_time_s": time.perf_counter() - t0,
+        "cpu_time_s": cpu,  # the Blender processes' own (user and system), every attempt
         "host": socket.gethostname(), "worker": worker, "platform": platform.platform(),
         "engine": "blender " + ctx["blender"] if ctx.get("blender") else "bpy " + (ctx.get("python") or sys.executable),
     }

@@ -1,11 +1,12 @@
 """Batch bakes on Dask (issue 14): ``python -m stunt_double_batch batch`` on a real local cluster of 2
 workers and on a separately started ``dask scheduler`` / ``dask worker`` pair.
 
-The manifest has 13 jobs: two shots made here (.blend files: two Bandai armatures in one, a CMU armature in
+The manifest has 14 jobs: two shots made here (.blend files: two Bandai armatures in one, a CMU armature in
 the other), eight library clips cut short from the shared Bandai and CMU clips (BVH at 30 and 120 fps, and
 one turned into glTF here), a shot naming a missing armature, a shot whose saved settings make the
-simulation diverge and a job with a bad setting. While it runs, the test kills one job's Blender process
-(SIGKILL) and another job's Dask worker: both jobs must run again and complete. Checked: every output
+simulation diverge, a shot with too short a timeout and a job with a bad setting. While it runs, the test
+kills one job's Blender process (SIGKILL) and another job's Dask worker: both jobs must run again and
+complete. Checked: every output
 opens, every baked result is bit-identical to the single-shot CLI run in this process on the same input,
 two jobs of the same clip bake bit-identically on whichever workers ran them (and on the separate
 worker), the failures carry their message while the rest complete, the summary lists every job, and a
@@ -163,6 +164,12 @@ start = 2
 end = 40
 
 [[shot]]
+name = "too_slow"
+blend = "shot.blend"
+armatures = ["Hero"]
+timeout = 0.3
+
+[[shot]]
 name = "missing_armature"
 blend = "shot.blend"
 armatures = ["Nobody"]
@@ -261,7 +268,7 @@ CLIPS = {"walks/walk_normal_001": ("clips/walk_normal_001.bvh", 0.01),
          "cmu/131_03": ("cmu/131_03.bvh", CMU_SCALE),
          "gltf/walk": ("gl/walk.glb", None)}
 OK_JOBS = set(SHOTS) | set(CLIPS)
-FAILED_JOBS = {"missing_armature", "bad_setting/walk_normal_001", "diverges"}
+FAILED_JOBS = {"missing_armature", "bad_setting/walk_normal_001", "diverges", "too_slow"}
 
 
 def test_batch_reports_failures_and_completes_the_rest(first_run):
@@ -273,6 +280,7 @@ def test_batch_reports_failures_and_completes_the_rest(first_run):
     assert "settling_time" in recs["bad_setting/walk_normal_001"]["message"]
     assert "diverged at frame" in recs["diverges"]["message"] and "nothing was baked" in recs["diverges"]["message"]
     assert recs["missing_armature"]["attempts"] == 1  # a bad input is not a crash: no retry
+    assert recs["too_slow"]["message"] == "timed out after 0.3 s" and recs["too_slow"]["attempts"] == 1
     assert "local cluster of 2 workers" in first_run["stdout"]
     assert "FAILED  missing_armature: armature 'Nobody' not found" in first_run["stdout"]
     assert f"done {len(OK_JOBS)}  failed {len(FAILED_JOBS)}  running 0" in first_run["stdout"]
@@ -334,6 +342,7 @@ def test_records_hold_settings_figures_and_versions(first_run, addon_module):
     assert f"add-on {addon_module} (" in log  # the installed extension, not the source tree
     assert rec["versions"]["dask"] and rec["versions"]["mujoco"] and rec["versions"]["stunt_double"] == "0.1.0"
     assert len(rec["content_hash"]) == 64 and rec["wall_time_s"] > 0
+    assert 0 < rec["cpu_time_s"] < 4 * rec["wall_time_s"]  # its Blender process's own CPU time
     for r in first_run["records"].values():
         if r["status"] == "ok":
             for png in r["outputs"]["previews"]:
