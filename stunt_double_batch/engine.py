@@ -23,6 +23,15 @@ def _versions() -> dict:
             "python": platform.python_version()}
 
 
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.system-monitor.gil.enabled": False,
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.admin.tick.interval": "500ms",
+    "distributed.worker.memory.monitor-interval": "1s",
+}
+
+
 class BatchError(RuntimeError):
     """The batch could not start (the scheduler cannot be reached); no job ran."""
 
@@ -78,6 +87,11 @@ def _client(workers: int | None, scheduler: str | None, stream):
         except (OSError, TimeoutError, ValueError) as ex:
             raise BatchError(f"cannot reach the Dask scheduler at {scheduler}: {ex}") from None
     n = workers or os.cpu_count() or 1
+    # The local cluster's own bookkeeping, kept off the cores the Blender processes need: a task only waits for its
+    # Blender process, so the workers' statistical profiler (a stack sample every 10 ms), the GIL monitor and the
+    # fast event-loop, memory and system monitors measured nothing but cost ~0.09 cores for 2 idle workers; with
+    # these ~0.02 (their figures only feed the dashboard's profile and system plots).
+    dask.config.set(LOCAL_CLUSTER_CONFIG)
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
                            silence_logs=logging.ERROR)
     return Client(cluster), cluster

@@ -159,7 +159,9 @@ def run_batch(manifest: Path, out: Path, env: dict, workers: int, force: bool = 
                               capture_output=True, text=True)
     if proc.returncode != 0:
         sys.exit(f"bench_batch: the batch with {workers} worker(s) failed:\n{proc.stdout}{proc.stderr}")
-    m.in_tasks = sum(json.loads(p.read_text())["wall_time_s"] for p in (out / "jobs").rglob("record.json"))
+    records = [json.loads(p.read_text()) for p in (out / "jobs").rglob("record.json")]
+    m.in_tasks = sum(r["wall_time_s"] for r in records)
+    m.task_cpu = sum(r.get("cpu_time_s", 0.0) for r in records)  # the Blender processes' own
     return m
 
 
@@ -192,7 +194,8 @@ def main() -> None:
                     workers = 1 if kind == "1 worker" else 2
                     m = run_batch(manifest, root / f"w{workers}", env, workers)
                 runs[kind].append(m)
-                extra = f", {m.in_tasks:.1f} s in the tasks" if kind != "single" else ""
+                extra = (f" ({m.task_cpu:.1f} s in Blender), {m.in_tasks:.1f} s wall in the tasks"
+                         if kind != "single" else "")
                 print(f"  round {r + 1} {kind:>9}: {m.wall:5.1f} s wall ({n / m.wall * 60:4.1f} jobs/min), "
                       f"{m.cpu:5.1f} s CPU{extra}; other load {m.other:.2f} cores", flush=True)
         again = run_batch(manifest, root / "w2", env, 2, force=False)
@@ -212,7 +215,10 @@ def main() -> None:
     print(f"per round: ratio {', '.join(f'{x:.2f}' for x in ratios)}; overhead "
           f"{', '.join(f'{x:+.0f} %' for x in overheads)}; other processes' load (median) {other:.2f} cores")
     cpu_overhead = (cpu["1 worker"] - cpu["single"]) / cpu["single"] * 100
-    print(f"CPU-time overhead, 1 worker against single: {cpu_overhead:+.0f} %")
+    task_cpu = _median([m.task_cpu for m in runs["1 worker"]])
+    print(f"CPU-time overhead, 1 worker against single: {cpu_overhead:+.0f} % (Blender processes "
+          f"{task_cpu:.1f} s against {cpu['single']:.1f} s, Dask and the batch's own work "
+          f"{cpu['1 worker'] - task_cpu:.1f} s)")
     print(f"rerun, nothing changed: {again.wall:.1f} s ({again.wall / wall['2 workers'] * 100:.0f} % of the "
           "2-worker run)")
     print(f"batch: throughput 2 workers / 1 worker = {_median(ratios):.2f}, overhead {_median(overheads):.0f} %")
