@@ -246,13 +246,15 @@ def _kill_mid_run(proc: subprocess.Popen, out: Path, limit: float = 300.0) -> di
 @pytest.fixture(scope="module")
 def first_run(workspace, batch_env):
     out = workspace["out"]
+    started = time.perf_counter()
     proc = _batch(batch_env, workspace["manifest"], "--workers", "2", "--out", out)
     killed = _kill_mid_run(proc, out)
     stdout, _ = proc.communicate(timeout=900)
+    wall = time.perf_counter() - started
     print(stdout)
     records = {p.parent.relative_to(out / "jobs").as_posix(): json.loads(p.read_text())
                for p in (out / "jobs").rglob("record.json")}
-    return {"code": proc.returncode, "stdout": stdout, "records": records, "killed": killed}
+    return {"code": proc.returncode, "stdout": stdout, "records": records, "killed": killed, "wall": wall}
 
 
 # How the single-shot CLI reproduces each job that bakes: shots (armatures in turn, extra options) and clips
@@ -545,6 +547,23 @@ def test_rerun_skips_unchanged_jobs(first_run, workspace, batch_env):
     with open(out / "summary.csv", newline="") as fh:
         rows = {r["job"]: r["status"] for r in csv.DictReader(fh)}
     assert rows == {**dict.fromkeys(OK_JOBS, "skipped"), **dict.fromkeys(FAILED_JOBS, "failed")}
+
+
+def test_rerun_of_unchanged_jobs_takes_under_a_tenth_of_the_first_run(first_run, workspace, batch_env):
+    """The manifest without its failing jobs: every job is unchanged, none runs, no cluster starts."""
+    failing = {f'name = "{j.split("/")[0]}"' for j in FAILED_JOBS}
+    text = workspace["manifest"].read_text()
+    blocks = text.split("\n[[")
+    kept = [blocks[0]] + [b for b in blocks[1:] if not any(f"\n{name}\n" in b + "\n" for name in failing)]
+    assert len(kept) == len(blocks) - len(failing)
+    manifest = _write_manifest(workspace["root"] / "unchanged.toml", "\n[[".join(kept))
+    started = time.perf_counter()
+    proc = _batch(batch_env, manifest, "--workers", "2", "--out", workspace["out"])
+    stdout, _ = proc.communicate(timeout=300)
+    seconds = time.perf_counter() - started
+    assert proc.returncode == 0, stdout
+    assert f"{len(OK_JOBS)} jobs: 0 baked, 0 failed, {len(OK_JOBS)} unchanged (skipped)" in stdout, stdout
+    assert seconds < 0.1 * first_run["wall"], (seconds, first_run["wall"])
 
 
 def test_same_manifest_on_a_separately_started_scheduler(workspace, batch_env, first_run, tmp_path):
