@@ -79,6 +79,19 @@ def _import(path: Path, scale: float = 0.01):
     return bpy.context.object
 
 
+GLTF_EXPORT = """
+import os, sys
+import bpy
+bpy.ops.wm.read_homefile(use_empty=True)
+bpy.ops.import_anim.bvh(filepath=sys.argv[1], global_scale=0.01, update_scene_fps=True, update_scene_duration=True)
+walk, scene = bpy.context.object, bpy.context.scene
+scene.frame_start, scene.frame_end = (int(f) for f in walk.animation_data.action.frame_range)
+bpy.ops.export_scene.gltf(filepath=sys.argv[2], export_format='GLB', export_animations=True)
+sys.stdout.flush()
+os._exit(0)
+"""
+
+
 def _write_manifest(path: Path, text: str) -> Path:
     path.write_text(text)
     return path
@@ -106,11 +119,10 @@ def workspace(tmp_path_factory, shared_data):
 
     gl = root / "gl"
     gl.mkdir()
-    bpy.ops.wm.read_homefile(use_empty=True)
-    walk = _import(solo / "walk_normal_001.bvh")
-    scene = bpy.context.scene
-    scene.frame_start, scene.frame_end = (int(f) for f in walk.animation_data.action.frame_range)
-    bpy.ops.export_scene.gltf(filepath=str(gl / "walk.glb"), export_format='GLB', export_animations=True)
+    # In a process of its own: after a glTF export, bpy 4.2 crashes at exit (exit code 139, the tests passed).
+    subprocess.run([sys.executable, "-c", GLTF_EXPORT, str(solo / "walk_normal_001.bvh"), str(gl / "walk.glb")],
+                   check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=300)
+    assert (gl / "walk.glb").is_file()
 
     bpy.ops.wm.read_homefile(use_empty=True)
     hero = _import(bandai / "dataset-1_kick_normal_001.bvh")
