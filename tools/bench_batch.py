@@ -13,6 +13,8 @@ processes on the machine falls on all of them alike; the figures are medians ove
 also records the CPU time it used (its processes and their children) and the CPU time every other
 process on the machine used meanwhile (``/proc/stat`` minus ours), printed as "other load" in cores.
 At the end the 2-worker batch runs once more without ``--force``: every job is unchanged and skipped.
+Where the kernel shares the CPU between sessions (Linux ``sched_autogroup``), a busy other session caps
+this one at one core; the bench says so when it sees both.
 
 overhead = (batch with 1 worker - single) / single, wall time, whole batch (cluster start and stop,
 hashing, records, summary and the tasks); the CPU-time overhead is printed beside it.
@@ -165,6 +167,13 @@ def run_batch(manifest: Path, out: Path, env: dict, workers: int, force: bool = 
     return m
 
 
+def _autogroup() -> bool:
+    try:
+        return Path("/proc/sys/kernel/sched_autogroup_enabled").read_text().strip() == "1"
+    except OSError:
+        return False
+
+
 def _median(values: list[float]) -> float:
     return statistics.median(values)
 
@@ -197,7 +206,8 @@ def main() -> None:
                 extra = (f" ({m.task_cpu:.1f} s in Blender), {m.in_tasks:.1f} s wall in the tasks"
                          if kind != "single" else "")
                 print(f"  round {r + 1} {kind:>9}: {m.wall:5.1f} s wall ({n / m.wall * 60:4.1f} jobs/min), "
-                      f"{m.cpu:5.1f} s CPU{extra}; other load {m.other:.2f} cores", flush=True)
+                      f"{m.cpu:5.1f} s CPU{extra}; cores used {m.cpu / m.wall:.2f}, other load {m.other:.2f} "
+                      "cores", flush=True)
         again = run_batch(manifest, root / "w2", env, 2, force=False)
     wall = {k: _median([m.wall for m in v]) for k, v in runs.items()}
     cpu = {k: _median([m.cpu for m in v]) for k, v in runs.items()}
@@ -219,6 +229,11 @@ def main() -> None:
     print(f"CPU-time overhead, 1 worker against single: {cpu_overhead:+.0f} % (Blender processes "
           f"{task_cpu:.1f} s against {cpu['single']:.1f} s, Dask and the batch's own work "
           f"{cpu['1 worker'] - task_cpu:.1f} s)")
+    if other > 0.3 and _autogroup():
+        print(f"note: the kernel shares the CPU between sessions (sched_autogroup_enabled = 1): while another "
+              f"session keeps a core busy (here {other:.2f} cores), this one gets one core at most, so the "
+              f"2-worker batch used {_median([m.cpu / m.wall for m in runs['2 workers']]):.2f} cores and the ratio "
+              "stays near 1; it needs an otherwise idle machine")
     print(f"rerun, nothing changed: {again.wall:.1f} s ({again.wall / wall['2 workers'] * 100:.0f} % of the "
           "2-worker run)")
     print(f"batch: throughput 2 workers / 1 worker = {_median(ratios):.2f}, overhead {_median(overheads):.0f} %")
