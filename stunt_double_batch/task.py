@@ -123,7 +123,8 @@ def _wait(proc: subprocess.Popen, deadline: float | None) -> tuple[int | None, f
         if timer is not None:
             timer.cancel()
     proc.returncode = os.waitstatus_to_exitcode(status)
-    return (None if expired.is_set() else proc.returncode), usage.ru_utime + usage.ru_stime
+    killed = expired.is_set() and proc.returncode == -signal.SIGKILL  # not a process that ended just then
+    return (None if killed else proc.returncode), usage.ru_utime + usage.ru_stime
 
 
 def _attempt(cmds: list[list[str]], job_dir: Path, n: int, timeout: float,
