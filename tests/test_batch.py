@@ -99,7 +99,8 @@ def _write_manifest(path: Path, text: str) -> Path:
 
 @pytest.fixture(scope="module")
 def workspace(tmp_path_factory, shared_data):
-    """Clips, a shot .blend (armature 'Hero', frames 2-20) and the manifest."""
+    """Clips, the shots (shot.blend: 'Hero' and 'Sidekick', simulated over frames 2-20; jump.blend: one CMU
+    armature, frames 2-60), the failing jobs' inputs and the manifest."""
     root = tmp_path_factory.mktemp("batch")
     bandai = shared_data / "bvh" / "bandai_namco_dataset1"
     clips = root / "clips"
@@ -133,7 +134,7 @@ def workspace(tmp_path_factory, shared_data):
     shot = root / "shot.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(shot))
 
-    # One CMU armature at 120 fps (the jump down from the playground), found without naming it.
+    # One CMU armature at 120 fps (the first 0.8 s of the playground clip 01_14): the job names no armature.
     bpy.ops.wm.read_homefile(use_empty=True)
     _import(_cut_bvh(shared_data / "bvh" / "cmu_cgspeed_motionbuilder" / "01_14.bvh", root / "jump_src.bvh", 96),
             CMU_SCALE).name = "Jumper"
