@@ -6,6 +6,7 @@ still has its stance phases; the stance floor height per step is what the simula
 """
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -56,12 +57,14 @@ class CaptureStance:
         Returns:
             (K+1,) metres per control step.
         """
-        out = np.zeros(len(self.stance))
         if self.com is None or self.xy is None:
-            return out
-        for k in np.flatnonzero(self.stance.any(axis=1)):
-            whole = self.standing_sides(set(np.flatnonzero(self.stance[k]).tolist()))
-            out[k] = outside_support(self.com[k], self.xy[k][whole])
+            return np.zeros(len(self.stance))
+        sides = self.sides if self.sides is not None else np.zeros(self.stance.shape[1], dtype=int)
+        down = np.stack([(self.stance & (sides == side)).any(axis=1) for side in (0, 1)], axis=1)   # (K+1, 2)
+        whole = down[:, sides]
+        standing = whole.any(axis=1)
+        out = np.zeros(len(self.stance))
+        out[standing] = outside_support_many(self.com[standing], self.xy[standing], whole[standing])
         return out
 
     def grip(self, friction: float) -> np.ndarray:
@@ -181,6 +184,37 @@ def outside_support(point, feet) -> float:
         t = 0.0 if not ab.any() else min(1.0, max(0.0, float((p - a) @ ab / (ab @ ab))))
         best = min(best, float(np.hypot(*(p - a - t * ab))))
     return best
+
+
+def outside_support_many(points: np.ndarray, feet: np.ndarray, down: np.ndarray) -> np.ndarray:
+    """``outside_support`` for many steps at once.
+
+    Args:
+        points: (K, 2) the centre of mass on the ground per step.
+        feet: (K, F, 2) every foot geom's centre on the ground per step.
+        down: (K, F) bool, the foot geoms that stand at each step (at least one per step).
+
+    Returns:
+        (K,) metres outside the hull of the standing feet, 0 inside.
+    """
+    F = down.shape[1]
+    out = np.where(down, np.linalg.norm(feet - points[:, None], axis=2), np.inf).min(axis=1)
+    # Outside the hull the nearest point lies on one of its edges, and every edge joins two feet.
+    for i, j in itertools.combinations(range(F), 2):
+        a, ab = feet[:, i], feet[:, j] - feet[:, i]
+        length2 = np.einsum("ki,ki->k", ab, ab)
+        t = np.clip(np.einsum("ki,ki->k", points - a, ab) / np.where(length2 > 0.0, length2, 1.0), 0.0, 1.0)
+        dist = np.linalg.norm(points - a - t[:, None] * ab, axis=1)
+        out = np.where(down[:, i] & down[:, j], np.minimum(out, dist), out)
+    # Inside: within one of the triangles of three standing feet (together they cover the hull).
+    for i, j, n in itertools.combinations(range(F), 3):
+        a, b, c = feet[:, i], feet[:, j], feet[:, n]
+        turns = [(q[:, 0] - o[:, 0]) * (points[:, 1] - o[:, 1]) - (q[:, 1] - o[:, 1]) * (points[:, 0] - o[:, 0])
+                 for o, q in ((a, b), (b, c), (c, a))]
+        inside = ((turns[0] >= 0) & (turns[1] >= 0) & (turns[2] >= 0)) | \
+                 ((turns[0] <= 0) & (turns[1] <= 0) & (turns[2] <= 0))
+        out = np.where(down[:, i] & down[:, j] & down[:, n] & inside, 0.0, out)
+    return out
 
 
 def _hull(pts: np.ndarray) -> np.ndarray:

@@ -68,3 +68,17 @@ def test_unperturbed_walks_keep_the_centre_of_mass_over_the_feet():
         print(f"{motion}: releases {run.result.releases}")
         assert not any("centre of mass" in r[2] for r in run.result.releases)
     assert simulation.COM_OUTSIDE >= 0.1
+
+
+def test_support_distances_at_once_match_one_at_a_time():
+    from stunt_double.sim.stance import outside_support, outside_support_many
+    rng = np.random.default_rng(3)
+    K, F = 400, 4
+    feet = rng.uniform(-0.3, 0.3, size=(K, F, 2))
+    points = rng.uniform(-0.35, 0.35, size=(K, 2))
+    down = rng.random((K, F)) < 0.85
+    down[np.arange(K), rng.integers(0, F, K)] = True
+    many = outside_support_many(points, feet, down)
+    one = np.array([outside_support(points[k], feet[k][down[k]]) for k in range(K)])
+    assert (many == 0.0).sum() > 20 and (many > 0.0).sum() > 100  # both sides of the hull are tried
+    np.testing.assert_allclose(many, one, atol=1e-12)
