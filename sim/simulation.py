@@ -331,6 +331,9 @@ class Simulation:
         self.stance = humanoid.stance
         self._ref_support = self.stance.stance
         self._com_outside = self.stance.com_outside().tolist()
+        # Per step, the foot geoms of the sides the capture stands on (lists: read one step at a time).
+        foot_geoms = np.asarray(humanoid.foot_geoms, dtype=int)
+        self._support_feet = [foot_geoms[row].tolist() for row in self.stance.standing_feet()]
         self._root_body = int(humanoid.body_ids[0])
         self._com_out_steps = 0  # control steps the centre of mass has been held out past its feet
         # Read one step at a time: Python lists (a numpy scalar costs more than the arithmetic).
@@ -963,12 +966,12 @@ class Simulation:
         of its support by a fraction of a stride; a trip far more). Feet that touch nothing are
         ``_unsupported``'s.
         """
-        if not self._ref_support[k].any() or not self._feet_on or k < SETTLE_IN_STEPS:
+        if not self._support_feet[k] or not self._feet_on or k < SETTLE_IN_STEPS:
             return None
         # The double's feet where the capture stands on them (contact timing differs by a few hundredths of a
         # second at every heel strike; where the feet are does not).
-        standing = self.stance.standing_sides(set(np.flatnonzero(self._ref_support[k]).tolist()))
-        feet = self._geom_xpos[self._foot_geoms[standing], :2]
+        xpos = self._geom_xpos
+        feet = [xpos[g, :2] for g in self._support_feet[k]]
         beyond = outside_support(self.data.subtree_com[self._root_body, :2], feet) - self._com_outside[k]
         # Held there, not only passing through: a figure the hand has just taken back after a shove is still
         # leaning out as the hand brings it back over its feet.

@@ -35,33 +35,28 @@ class CaptureStance:
     com: np.ndarray | None = None    # (K+1, 2) the body's centre of mass on the ground
     sides: np.ndarray | None = None  # (F,) 0 for a left foot geom, 1 for a right one
 
-    def standing_sides(self, feet: set) -> np.ndarray:
-        """Every foot geom of a side that has one of ``feet`` down: a foot stands on its heel and toe alike.
-
-        Args:
-            feet: indices of foot geoms (columns of ``stance``) that are down.
+    def standing_feet(self) -> np.ndarray:
+        """Every foot geom of a side the capture stands on, per step: a foot stands on heel and toe alike.
 
         Returns:
-            (F,) bool over the foot geoms.
+            (K+1, F) bool over the foot geoms.
         """
         sides = self.sides if self.sides is not None else np.zeros(self.stance.shape[1], dtype=int)
-        down = {int(sides[i]) for i in feet}
-        return np.isin(sides, list(down))
+        down = np.stack([(self.stance & (sides == side)).any(axis=1) for side in (0, 1)], axis=1)   # (K+1, 2)
+        return down[:, sides]
 
     def com_outside(self) -> np.ndarray:
         """(K+1,) how far (m) the capture's centre of mass lies outside its standing feet (0 inside or
         with no foot down): a walk leans out of its support by a fraction of a stride, and so may the double.
 
-        A standing foot counts whole (its heel and toe geoms), as the double's does (``standing_sides``).
+        A standing foot counts whole (its heel and toe geoms, ``standing_feet``), as the double's does.
 
         Returns:
             (K+1,) metres per control step.
         """
         if self.com is None or self.xy is None:
             return np.zeros(len(self.stance))
-        sides = self.sides if self.sides is not None else np.zeros(self.stance.shape[1], dtype=int)
-        down = np.stack([(self.stance & (sides == side)).any(axis=1) for side in (0, 1)], axis=1)   # (K+1, 2)
-        whole = down[:, sides]
+        whole = self.standing_feet()
         standing = whole.any(axis=1)
         out = np.zeros(len(self.stance))
         out[standing] = outside_support_many(self.com[standing], self.xy[standing], whole[standing])
@@ -160,29 +155,34 @@ def stance_from_soles(sole: np.ndarray, xy: np.ndarray, com: np.ndarray, dt: flo
 def outside_support(point, feet) -> float:
     """Distance (m) of a ground point outside the convex hull of the standing feet's centres (0 inside).
 
+    Run every few control steps on a handful of points: plain Python floats, no numpy.
+
     Args:
         point: (2,) the centre of mass on the ground.
         feet: (n, 2) the standing foot geoms' centres on the ground (a foot box and its toe box make a sole).
 
     Returns:
-        0 inside the hull (or on it), else the distance to its nearest edge or corner.
+        0 inside the hull (or on it), else the distance to its nearest edge or corner; inf with no feet.
     """
-    pts = np.asarray(feet, dtype=float).reshape(-1, 2)
-    if not len(pts):
+    px, py = float(point[0]), float(point[1])
+    pts = [(float(x), float(y)) for x, y in feet]
+    if not pts:
         return math.inf
-    p = np.asarray(point, dtype=float)
-    hull = _hull(pts)
-    if len(hull) >= 3:
-        edges = np.roll(hull, -1, axis=0) - hull
-        rel = p - hull
-        if (edges[:, 0] * rel[:, 1] - edges[:, 1] * rel[:, 0] >= 0.0).all():  # left of every ccw edge
+    best = min(math.hypot(px - x, py - y) for x, y in pts)
+    # Outside the hull the nearest point lies on one of its edges, and every edge joins two feet.
+    for (ax, ay), (bx, by) in itertools.combinations(pts, 2):
+        dx, dy = bx - ax, by - ay
+        length2 = dx * dx + dy * dy
+        if length2 > 0.0:
+            t = min(1.0, max(0.0, ((px - ax) * dx + (py - ay) * dy) / length2))
+            best = min(best, math.hypot(px - ax - t * dx, py - ay - t * dy))
+    # Inside: within one of the triangles of three feet (together they cover the hull).
+    for (ax, ay), (bx, by), (cx, cy) in itertools.combinations(pts, 3):
+        t1 = (bx - ax) * (py - ay) - (by - ay) * (px - ax)
+        t2 = (cx - bx) * (py - by) - (cy - by) * (px - bx)
+        t3 = (ax - cx) * (py - cy) - (ay - cy) * (px - cx)
+        if (t1 >= 0.0 and t2 >= 0.0 and t3 >= 0.0) or (t1 <= 0.0 and t2 <= 0.0 and t3 <= 0.0):
             return 0.0
-    best = math.inf
-    for i in range(len(hull)):
-        a, b = hull[i], hull[(i + 1) % len(hull)]
-        ab = b - a
-        t = 0.0 if not ab.any() else min(1.0, max(0.0, float((p - a) @ ab / (ab @ ab))))
-        best = min(best, float(np.hypot(*(p - a - t * ab))))
     return best
 
 
@@ -215,27 +215,6 @@ def outside_support_many(points: np.ndarray, feet: np.ndarray, down: np.ndarray)
                  ((turns[0] <= 0) & (turns[1] <= 0) & (turns[2] <= 0))
         out = np.where(down[:, i] & down[:, j] & down[:, n] & inside, 0.0, out)
     return out
-
-
-def _hull(pts: np.ndarray) -> np.ndarray:
-    """Convex hull of a few 2D points, counter-clockwise (Andrew's monotone chain)."""
-    pts = np.unique(pts, axis=0)
-    if len(pts) <= 2:
-        return pts
-
-    def cross(o, a, b):
-        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-    lower, upper = [], []
-    for q in pts:
-        while len(lower) >= 2 and cross(lower[-2], lower[-1], q) <= 0:
-            lower.pop()
-        lower.append(q)
-    for q in pts[::-1]:
-        while len(upper) >= 2 and cross(upper[-2], upper[-1], q) <= 0:
-            upper.pop()
-        upper.append(q)
-    return np.array(lower[:-1] + upper[:-1])
-
 
 def _stance_floor(sole: np.ndarray, stance: np.ndarray, ground: np.ndarray) -> np.ndarray:
     """The stance soles' height, carried across flight phases (held, or interpolated between stances)."""
