@@ -25,6 +25,7 @@ __all__ = [
     "action_fingerprint",
     "action_slot_for",
     "add_strip",
+    "edit_fingerprint",
     "ensure_pose",
     "evaluated_fcurves",
     "iter_fcurves",
@@ -248,6 +249,34 @@ def replace_channels(
     for fc in [fc for fc in fcurves if fc.data_path in paths]:
         fcurves.remove(fc)
     _write_channels(fcurves, groups, np.asarray(frames, dtype=np.float64).ravel(), channels)
+
+
+EDIT_FINGERPRINT = "v2:"  # the prefix of ``edit_fingerprint``'s digests (older bakes kept action_fingerprint's)
+
+
+def edit_fingerprint(action: bpy.types.Action) -> str:
+    """sha256 over what an edit of a bake changes, independent of F-curve order: every key's frame and value
+    and interpolation, each curve's path, index, key count and extrapolation.
+
+    The bake's keys are linear, whose handles do not shape the curve, so handles are left out: reading them
+    doubled the cost, a twentieth of a second on a long 120 fps clip.
+    """
+    h = hashlib.sha256()
+    entries = sorted(
+        _iter_fcurves_with_slot(action),
+        key=lambda e: (e[0], e[1].data_path, e[1].array_index),
+    )
+    for ident, fc in entries:
+        kps = fc.keyframe_points
+        n = len(kps)
+        h.update(("%s|%s|%d|%d|%s\n" % (ident, fc.data_path, fc.array_index, n, fc.extrapolation)).encode())
+        buf = np.empty(2 * n, dtype=np.float32)
+        kps.foreach_get("co", buf)
+        h.update(buf.tobytes())
+        kinds = np.empty(n, dtype=np.int32)
+        kps.foreach_get("interpolation", kinds)
+        h.update(kinds.tobytes())
+    return EDIT_FINGERPRINT + h.hexdigest()
 
 
 def action_fingerprint(action: bpy.types.Action) -> str:

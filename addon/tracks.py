@@ -47,7 +47,7 @@ def claim(obj, role: str, action, strip, **extra) -> None:
         obj[RECORD] = {}
     values = {"action": action, "strip": strip.name, **extra}
     if role in ("result", "next"):
-        values["fingerprint"] = action_io.action_fingerprint(action)
+        values["fingerprint"] = action_io.edit_fingerprint(action)
     obj[RECORD][role] = values
 
 
@@ -103,7 +103,10 @@ def is_edited(obj, role: str) -> bool:
     _, strip = find(obj, role)
     if e is None or strip is None or "fingerprint" not in e:
         return False
-    return action_io.action_fingerprint(strip.action) != e["fingerprint"]
+    stored = e["fingerprint"]
+    if stored.startswith(action_io.EDIT_FINGERPRINT):
+        return action_io.edit_fingerprint(strip.action) != stored
+    return action_io.action_fingerprint(strip.action) != stored  # a bake from before edit_fingerprint
 
 
 def remove(obj, role: str, notes: list | None = None) -> bool:

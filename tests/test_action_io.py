@@ -239,3 +239,20 @@ def test_push_down_on_never_evaluated_armature(rig):
     assert fresh.animation_data.action == action
     assert len(fresh.animation_data.nla_tracks) == 0
     assert aio.action_fingerprint(action) == fp
+
+
+def test_edit_fingerprint_sees_what_an_edit_changes(rig):
+    """The bake's edit fingerprint: stable while nothing changes; a moved key, a changed interpolation or
+    extrapolation each change it."""
+    action = _bake(rig)
+    first = aio.edit_fingerprint(action)
+    assert first.startswith(aio.EDIT_FINGERPRINT) and aio.edit_fingerprint(action) == first
+    fc = aio.iter_fcurves(action)[0]
+    key = fc.keyframe_points[3]
+    for edit, undo in ((lambda: setattr(key.co, "y", key.co.y + 0.25), lambda: setattr(key.co, "y", key.co.y - 0.25)),
+                       (lambda: setattr(key, "interpolation", 'BEZIER'), lambda: setattr(key, "interpolation", 'LINEAR')),
+                       (lambda: setattr(fc, "extrapolation", 'LINEAR'), lambda: setattr(fc, "extrapolation", 'CONSTANT'))):
+        edit()
+        assert aio.edit_fingerprint(action) != first
+        undo()
+        assert aio.edit_fingerprint(action) == first
