@@ -254,13 +254,9 @@ def replace_channels(
 EDIT_FINGERPRINT = "v2:"  # the prefix of ``edit_fingerprint``'s digests (older bakes kept action_fingerprint's)
 
 
-def edit_fingerprint(action: bpy.types.Action) -> str:
-    """sha256 over what an edit of a bake changes, independent of F-curve order: every key's frame and value
-    and interpolation, each curve's path, index, key count and extrapolation.
-
-    The bake's keys are linear, whose handles do not shape the curve, so handles are left out: reading them
-    doubled the cost, a twentieth of a second on a long 120 fps clip.
-    """
+def _keyframe_digest(action: bpy.types.Action, attrs: tuple[str, ...]) -> str:
+    """sha256 over every F-curve's path, index, key count and extrapolation and its keys' ``attrs`` (2 floats
+    each) and interpolation, independent of F-curve order."""
     h = hashlib.sha256()
     entries = sorted(
         _iter_fcurves_with_slot(action),
@@ -270,36 +266,29 @@ def edit_fingerprint(action: bpy.types.Action) -> str:
         kps = fc.keyframe_points
         n = len(kps)
         h.update(("%s|%s|%d|%d|%s\n" % (ident, fc.data_path, fc.array_index, n, fc.extrapolation)).encode())
-        buf = np.empty(2 * n, dtype=np.float32)
-        kps.foreach_get("co", buf)
-        h.update(buf.tobytes())
-        kinds = np.empty(n, dtype=np.int32)
-        kps.foreach_get("interpolation", kinds)
-        h.update(kinds.tobytes())
-    return EDIT_FINGERPRINT + h.hexdigest()
-
-
-def action_fingerprint(action: bpy.types.Action) -> str:
-    """sha256 over all keyframe data, independent of F-curve order."""
-    h = hashlib.sha256()
-    entries = sorted(
-        _iter_fcurves_with_slot(action),
-        key=lambda e: (e[0], e[1].data_path, e[1].array_index),
-    )
-    for ident, fc in entries:
-        kps = fc.keyframe_points
-        n = len(kps)
-        h.update(("%s|%s|%d|%d|%s\n" % (
-            ident, fc.data_path, fc.array_index, n, fc.extrapolation,
-        )).encode())
-        for attr in ("co", "handle_left", "handle_right"):
+        for attr in attrs:
             buf = np.empty(2 * n, dtype=np.float32)
             kps.foreach_get(attr, buf)
             h.update(buf.tobytes())
-        buf = np.empty(n, dtype=np.int32)
-        kps.foreach_get("interpolation", buf)
-        h.update(buf.tobytes())
+        kinds = np.empty(n, dtype=np.int32)
+        kps.foreach_get("interpolation", kinds)
+        h.update(kinds.tobytes())
     return h.hexdigest()
+
+
+def edit_fingerprint(action: bpy.types.Action) -> str:
+    """sha256 over what an edit of a bake changes: every key's frame and value and interpolation, each
+    curve's path, index, key count and extrapolation.
+
+    The bake's keys are linear, whose handles do not shape the curve, so handles are left out: reading them
+    doubled the cost, a twentieth of a second on a long 120 fps clip.
+    """
+    return EDIT_FINGERPRINT + _keyframe_digest(action, ("co",))
+
+
+def action_fingerprint(action: bpy.types.Action) -> str:
+    """sha256 over all keyframe data (handles included), independent of F-curve order."""
+    return _keyframe_digest(action, ("co", "handle_left", "handle_right"))
 
 
 # --------------------------------------------------------------------------

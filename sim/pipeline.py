@@ -150,17 +150,9 @@ def simulate(skeleton: Skeleton, frames: np.ndarray, fps: float, world_rot: np.n
     """``prepare``, run and ``finish`` in one call.
 
     Args:
-        skeleton: the bones to simulate.
-        frames: (F,) increasing scene frames of the samples, covering the range.
-        fps: scene frames per second.
-        world_rot: (F, n, 3, 3) captured bone rotations, world.
-        world_heads: (F, n, 3) captured bone heads, world, m.
-        frame_start: the range's first scene frame.
-        frame_end: its last scene frame.
-        settings: the figure's settings.
+        skeleton, frames, fps, world_rot, world_heads, frame_start, frame_end, settings, schedule,
+            impulses: as ``prepare`` takes them.
         progress: called with the fraction done (0..1); returning False cancels.
-        schedule: animated strengths (K+1 rows); None for the settings' constant ones.
-        impulses: hits to apply during the run.
 
     Returns:
         The finished, settled and measured run.

@@ -205,23 +205,24 @@ def body_bones(obj, heads: np.ndarray, tails: np.ndarray) -> np.ndarray:
     return keep
 
 
-def _recorded_root(obj) -> str | None:
+def _bake_record(obj):
+    """The bake's record on the "Stunt Double" strip's action, or None."""
     ad = obj.animation_data
     track = ad.nla_tracks.get("Stunt Double") if ad is not None else None
     if track is None or not len(track.strips) or track.strips[0].action is None:
         return None
-    meta = track.strips[0].action.get("stunt_double")
+    return track.strips[0].action.get("stunt_double")
+
+
+def _recorded_root(obj) -> str | None:
+    meta = _bake_record(obj)
     root = meta.get("root_bone") if meta is not None else None
     return root if isinstance(root, str) and root in obj.data.bones else None
 
 
 def recorded_shapes(obj) -> dict | None:
     """The bake record's ``body_shapes`` (bone -> kind, size, pos, quat in the bone's frame), or None."""
-    ad = obj.animation_data
-    track = ad.nla_tracks.get("Stunt Double") if ad is not None else None
-    if track is None or not len(track.strips) or track.strips[0].action is None:
-        return None
-    meta = track.strips[0].action.get("stunt_double")
+    meta = _bake_record(obj)
     shapes = meta.get("body_shapes") if meta is not None else None
     if shapes is None:
         return None

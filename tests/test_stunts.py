@@ -299,19 +299,24 @@ def test_the_floor_carries_the_weight(empty_file, shared_data, addon, clip):
     assert not meta["releases"]
 
 
+def pushed_walk(shared_data, direction, magnitude: float):
+    """The shared Bandai walk with a push at its chest 30 frames in and no return: (armature, start, end)."""
+    obj = import_bvh(shared_data / "bvh" / "bandai_namco_dataset1" / "dataset-1_walk_normal_001.bvh")
+    start, _ = clip_range(obj)
+    props = obj.stunt_double
+    props.recover_frames, props.blend_out = 0.0, 0.0
+    item = props.impulses.add()
+    item.frame, item.bone, item.direction, item.magnitude = start + 30, "Chest", direction, magnitude
+    return obj, start, start + 90
+
+
 # -- a forward fall ---------------------------------------------------------------------------------------
 @pytest.mark.parametrize("magnitude", [200.0, 300.0])
 def test_a_forward_fall_lands_on_the_hands_first(empty_file, shared_data, addon, magnitude):
     """Pushed hard from behind the walker goes down forward, and its hands reach the ground before its head
     or its chest (the arms brace the fall)."""
-    obj = import_bvh(shared_data / "bvh" / "bandai_namco_dataset1" / "dataset-1_walk_normal_001.bvh")
-    start, _ = clip_range(obj)
-    end = start + 90
-    props = obj.stunt_double
-    props.recover_frames, props.blend_out = 0.0, 0.0
-    item = props.impulses.add()
-    # The walk heads along -Y: the push is along it, at the chest.
-    item.frame, item.bone, item.direction, item.magnitude = start + 30, "Chest", (0.0, -1.0, 0.0), magnitude
+    # The walk heads along -Y: the push is along it.
+    obj, start, end = pushed_walk(shared_data, (0.0, -1.0, 0.0), magnitude)
     assert bpy.ops.stunt_double.simulate_range(frame_start=start, frame_end=end) == {'FINISHED'}
     frames = pc.result_frames(obj, after=10)
     track = pc.sample(bpy.context.scene, frames, [obj]).armatures[obj.name]
@@ -337,15 +342,9 @@ def test_a_backward_fall_protects_the_head(empty_file, shared_data, addon, magni
     """Pushed hard from the front the walker goes down backwards with the chin tucked: on the way down the
     neck bends the head toward the chest (the capture keeps it in line), and the head meets the ground
     slowly."""
-    obj = import_bvh(shared_data / "bvh" / "bandai_namco_dataset1" / "dataset-1_walk_normal_001.bvh")
-    start, _ = clip_range(obj)
-    end = start + 90
-    props = obj.stunt_double
-    props.recover_frames, props.blend_out = 0.0, 0.0
-    item = props.impulses.add()
-    # The walk heads along -Y: the push is against it, at the chest.
+    # The walk heads along -Y: the push is against it.
+    obj, start, end = pushed_walk(shared_data, (0.0, 1.0, 0.0), magnitude)
     hit = start + 30
-    item.frame, item.bone, item.direction, item.magnitude = hit, "Chest", (0.0, 1.0, 0.0), magnitude
     frames = np.arange(start, end + 11)
     capture = pc.sample(bpy.context.scene, frames, [obj]).armatures[obj.name]
     assert bpy.ops.stunt_double.simulate_range(frame_start=start, frame_end=end) == {'FINISHED'}

@@ -84,46 +84,46 @@ def replay_step_time(sim) -> float:
     return time.thread_time() - t
 
 
-def run_job(job) -> tuple[float, float]:
-    """CPU seconds of the job's stepping loop, and of the mj_step calls inside it.
+class TimedSteps:
+    """While active, ``mujoco.mj_step`` is wrapped and its calls timed (here, not in the add-on).
 
-    The calls are timed by wrapping ``mujoco.mj_step`` for the run (here, not in the add-on); the wrapper's
-    own cost (two clock reads a call) falls on the loop's side of the ratio.
+    The wrapper's own cost (two clock reads a call) falls on the caller's side of a ratio.
     """
-    import mujoco
-    step, inside = mujoco.mj_step, [0.0]
 
-    def timed(m, d, nstep=1):
-        t0 = time.thread_time()
-        step(m, d, nstep)
-        inside[0] += time.thread_time() - t0
-    mujoco.mj_step = timed
-    try:
+    def __init__(self, clock) -> None:
+        self.clock, self.inside = clock, 0.0
+
+    def __enter__(self) -> TimedSteps:
+        import mujoco
+        self._mujoco, self._step = mujoco, mujoco.mj_step
+
+        def timed(m, d, nstep=1):
+            t0 = self.clock()
+            self._step(m, d, nstep)
+            self.inside += self.clock() - t0
+        mujoco.mj_step = timed
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._mujoco.mj_step = self._step
+
+
+def run_job(job) -> tuple[float, float]:
+    """CPU seconds of the job's stepping loop, and of the mj_step calls inside it."""
+    with TimedSteps(time.thread_time) as steps:
         t = time.thread_time()
         while job.step(1000):
             pass
-        return time.thread_time() - t, inside[0]
-    finally:
-        mujoco.mj_step = step
+        return time.thread_time() - t, steps.inside
 
 
 def timed_operator(bpy, start: int, end: int) -> tuple[float, float]:
     """Wall seconds of one Simulate Range, from the operator call to the baked NLA, and of its mj_step calls."""
-    import mujoco
-    step, inside = mujoco.mj_step, [0.0]
-
-    def timed(m, d, nstep=1):
-        t0 = time.perf_counter()
-        step(m, d, nstep)
-        inside[0] += time.perf_counter() - t0
-    mujoco.mj_step = timed
-    try:
+    with TimedSteps(time.perf_counter) as steps:
         t = time.perf_counter()
         if bpy.ops.stunt_double.simulate_range(frame_start=start, frame_end=end) != {'FINISHED'}:
             raise RuntimeError("Simulate Range did not finish")
-        return time.perf_counter() - t, inside[0]
-    finally:
-        mujoco.mj_step = step
+        return time.perf_counter() - t, steps.inside
 
 
 # ---------------------------------------------------------------------------------------------------- worker
