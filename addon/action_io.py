@@ -33,6 +33,7 @@ __all__ = [
     "push_active_action_down",
     "replace_channels",
     "restore_active_action",
+    "written_edit_fingerprint",
 ]
 
 
@@ -284,6 +285,34 @@ def edit_fingerprint(action: bpy.types.Action) -> str:
     doubled the cost, a twentieth of a second on a long 120 fps clip.
     """
     return EDIT_FINGERPRINT + _keyframe_digest(action, ("co",))
+
+
+def written_edit_fingerprint(action: bpy.types.Action, frames: np.ndarray, channels: list[Channel]) -> str:
+    """``edit_fingerprint`` of an action ``new_baked_action`` has just written, from what it wrote.
+
+    The same digest, without reading a long bake's keys back from Blender; an action holding any other
+    curve (or key count) is read after all.
+    """
+    frames = np.asarray(frames, dtype=np.float64).ravel()
+    n = len(frames)
+    by_curve = {(ch.data_path, ch.index): ch for ch in channels}
+    co = np.empty(2 * n, dtype=np.float32)
+    co[0::2] = frames
+    kinds = np.full(n, _linear_enum_value(), dtype=np.int32).tobytes()
+    h = hashlib.sha256()
+    entries = sorted(
+        _iter_fcurves_with_slot(action),
+        key=lambda e: (e[0], e[1].data_path, e[1].array_index),
+    )
+    for ident, fc in entries:
+        ch = by_curve.get((fc.data_path, fc.array_index))
+        if ch is None or len(fc.keyframe_points) != n:
+            return edit_fingerprint(action)
+        h.update(("%s|%s|%d|%d|%s\n" % (ident, fc.data_path, fc.array_index, n, fc.extrapolation)).encode())
+        co[1::2] = np.asarray(ch.values, dtype=np.float64).ravel()
+        h.update(co.tobytes())
+        h.update(kinds)
+    return EDIT_FINGERPRINT + h.hexdigest()
 
 
 def action_fingerprint(action: bpy.types.Action) -> str:

@@ -227,7 +227,8 @@ def write_bake(obj, rig: RigSamples, frames: np.ndarray, channels: list[action_i
     else:
         strip.extrapolation = "NOTHING"
         strip.blend_in, strip.blend_out = strip_blends(frames, blend_in, blend_out)
-    tracks.claim(obj, "result", action, strip)
+    tracks.claim(obj, "result", action, strip,
+                 fingerprint=action_io.written_edit_fingerprint(action, frames, channels))
     return action, track, strip
 
 

@@ -397,7 +397,8 @@ def write_prop_bake(obj, p: PropBake, metadata: dict, notes: list | None = None)
     strip.blend_type = "REPLACE"
     strip.use_auto_blend = False
     strip.extrapolation = "HOLD"  # before: the start pose; after: where it came to rest
-    tracks.claim(obj, "result", action, strip, rest=rest)
+    tracks.claim(obj, "result", action, strip, rest=rest,
+                 fingerprint=action_io.written_edit_fingerprint(action, p.frames, p.channels))
     obj.stunt_double.has_result = True
     return action
 

@@ -41,13 +41,14 @@ def _drop(obj, role: str) -> None:
         del rec[role]
 
 
-def claim(obj, role: str, action, strip, **extra) -> None:
-    """Record ``action`` on ``strip`` as the bake's own for ``role``."""
+def claim(obj, role: str, action, strip, fingerprint: str | None = None, **extra) -> None:
+    """Record ``action`` on ``strip`` as the bake's own for ``role`` (``fingerprint``: its
+    ``edit_fingerprint`` when the caller has it already, as the bake does from what it wrote)."""
     if obj.get(RECORD) is None:
         obj[RECORD] = {}
     values = {"action": action, "strip": strip.name, **extra}
     if role in ("result", "next"):
-        values["fingerprint"] = action_io.edit_fingerprint(action)
+        values["fingerprint"] = fingerprint or action_io.edit_fingerprint(action)
     obj[RECORD][role] = values
 
 

@@ -256,3 +256,13 @@ def test_edit_fingerprint_sees_what_an_edit_changes(rig):
         assert aio.edit_fingerprint(action) != first
         undo()
         assert aio.edit_fingerprint(action) == first
+
+
+def test_written_edit_fingerprint_is_the_read_one(rig):
+    """The bake records its edit fingerprint from what it wrote: the same digest as reading the keys back."""
+    q = _baked_quats()
+    channels = [aio.Channel(QPATH, i, BONE, q[:, i]) for i in range(4)]
+    action = aio.new_baked_action(rig, "Baked", FRAMES, channels)
+    assert aio.written_edit_fingerprint(action, FRAMES, channels) == aio.edit_fingerprint(action)
+    # A curve it did not write (or a changed key count) is read instead.
+    assert aio.written_edit_fingerprint(action, FRAMES, channels[:3]) == aio.edit_fingerprint(action)
