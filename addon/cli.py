@@ -22,6 +22,7 @@ import types
 
 import bpy
 
+from ..sim import SimSettings
 from ..sim.errors import InvalidRange, InvalidSetting, StuntDoubleError
 from . import runner
 
@@ -53,7 +54,6 @@ _SETTING_FIELDS = ("body_mass", "joint_stiffness", "joint_damping", "root_stiffn
                    "gain_mode", "settling_time", "root_settling_time", "root_strength", "recover_frames",
                    "part_strength", "part_settling_time", "bone_parts", "impact_scale", "limb_collisions",
                    "end_target", "root_release", "release_force", "release_distance", "release_tilt", "settle_time")
-GAIN_MODES = ("ADAPTIVE", "MANUAL")
 
 
 class _Exit(Exception):
@@ -97,7 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="first frame (default: the armature's custom range, else preview/scene range)")
     sim.add_argument("--end", type=int, metavar="E", help="last frame (default: as for --start)")
     sim.add_argument("--body-mass", type=float, metavar="KG", help="total body mass in kg")
-    sim.add_argument("--gain-mode", type=str.upper, choices=GAIN_MODES,
+    sim.add_argument("--gain-mode", type=str.upper, choices=SimSettings.GAIN_MODES,
                      help="ADAPTIVE: gains adapt online to reach a settling time (the default); "
                           "MANUAL: fixed stiffness and damping")
     sim.add_argument("--settling-time", type=float, metavar="S",
@@ -114,7 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--recover-frames", type=float, metavar="N",
                      help="frames before the end over which the figure is brought back onto the capture "
                           "(0 turns it off)")
-    sim.add_argument("--root-release", choices=("AUTO", "KEYED", "NEVER"),
+    sim.add_argument("--root-release", choices=SimSettings.ROOT_RELEASES,
                      help="when the root actuator lets go: AUTO when the world wins (default), KEYED as Root "
                           "Strength is keyed, NEVER")
     sim.add_argument("--release-force", type=float, metavar="G",

@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-RELEASE_MODES = ("AUTO", "KEYED", "NEVER")
 RELEASE_TIME = 0.03       # s: time constant of the fade when the world wins
 REACQUIRE_TIME = 0.05     # s: the figure must stand re-acquired this long before the root takes hold
 MIN_RELEASE = 0.15        # s: a release lasts at least this long, so a shove plays out ...

@@ -330,10 +330,11 @@ class Simulation:
         # Where the capture stands, every run: the feet carry the weight, and support is watched.
         self.stance = humanoid.stance
         self._ref_support = self.stance.stance
-        self._com_outside = self.stance.com_outside().tolist()
+        standing = self.stance.standing_feet()
+        self._com_outside = self.stance.com_outside(standing).tolist()
         # Per step, the foot geoms of the sides the capture stands on (lists: read one step at a time).
         foot_geoms = np.asarray(humanoid.foot_geoms, dtype=int)
-        self._support_feet = [foot_geoms[row].tolist() for row in self.stance.standing_feet()]
+        self._support_feet = [foot_geoms[row].tolist() for row in standing]
         self._root_body = int(humanoid.body_ids[0])
         self._com_out_steps = 0  # control steps the centre of mass has been held out past its feet
         # Read one step at a time: Python lists (a numpy scalar costs more than the arithmetic).
@@ -1032,7 +1033,6 @@ class Simulation:
         efc_force = d.efc_force
         geoms = contact.geom.tolist()
         dists = contact.dist.tolist()
-        reach = contact.includemargin.tolist()  # a contact pushes once closer than this
         addrs = contact.efc_address.tolist()
         normal_zs = contact.frame[:, 2].tolist()
         support = 0.0
@@ -1046,8 +1046,7 @@ class Simulation:
             g1, g2 = geoms[i]
             c1, c2 = code[g1], code[g2]
             total = c1 + c2
-            # Not this figure's, or only near (a static collider's lookahead): not a touch.
-            if (total != _OWN and total != _OWN + _OTHER) or dists[i] > reach[i]:
+            if total != _OWN and total != _OWN + _OTHER:
                 continue
             count += 1
             if fixed[g1] or fixed[g2]:

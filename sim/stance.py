@@ -45,18 +45,18 @@ class CaptureStance:
         down = np.stack([(self.stance & (sides == side)).any(axis=1) for side in (0, 1)], axis=1)   # (K+1, 2)
         return down[:, sides]
 
-    def com_outside(self) -> np.ndarray:
+    def com_outside(self, whole: np.ndarray) -> np.ndarray:
         """(K+1,) how far (m) the capture's centre of mass lies outside its standing feet (0 inside or
         with no foot down): a walk leans out of its support by a fraction of a stride, and so may the double.
 
-        A standing foot counts whole (its heel and toe geoms, ``standing_feet``), as the double's does.
+        Args:
+            whole: (K+1, F) the standing feet, each counted whole (``standing_feet``), as the double's are.
 
         Returns:
             (K+1,) metres per control step.
         """
         if self.com is None or self.xy is None:
             return np.zeros(len(self.stance))
-        whole = self.standing_feet()
         standing = whole.any(axis=1)
         out = np.zeros(len(self.stance))
         out[standing] = outside_support_many(self.com[standing], self.xy[standing], whole[standing])
