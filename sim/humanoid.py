@@ -686,38 +686,6 @@ def geom_bottoms_along(model: mujoco.MjModel, qpos_rows: np.ndarray, geoms, qpos
     return out
 
 
-def geom_bottoms_posed(model: mujoco.MjModel, body_ids: np.ndarray, body_pos: np.ndarray, body_quat: np.ndarray,
-                       geoms) -> np.ndarray:
-    """Lowest world z of ``geoms`` from recorded body poses, (K, len(geoms)), with no kinematics pass.
-
-    Args:
-        model: the model holding the geoms.
-        body_ids: (n,) the MuJoCo body of each recorded pose column.
-        body_pos: (K, n, 3) body origins, world.
-        body_quat: (K, n, 4) body orientations, world, w first.
-        geoms: the geoms (boxes, capsules or spheres) on those bodies.
-
-    Returns:
-        (K, len(geoms)) the bottoms, world, m, the same as MuJoCo's geom poses give at those body poses.
-    """
-    geoms = np.asarray(geoms, dtype=int)
-    column = {int(b): i for i, b in enumerate(np.asarray(body_ids).tolist())}
-    cols = [column[int(model.geom_bodyid[g])] for g in geoms]
-    rot = quat.to_matrix(body_quat[:, cols])                                # (K, G, 3, 3)
-    z = body_pos[:, cols, 2] + np.einsum("kgj,gj->kg", rot[:, :, 2, :], model.geom_pos[geoms])
-    # Row 2 of each geom's world rotation: how far each of its local axes reaches down.
-    up = np.einsum("kgj,gji->kgi", rot[:, :, 2, :], quat.to_matrix(model.geom_quat[geoms]))
-    size = model.geom_size[geoms]
-    kind = model.geom_type[geoms]
-    reach = np.where(kind == _BOX_TYPE, np.einsum("kgi,gi->kg", np.abs(up), size) if len(geoms) else 0.0,
-                     np.where(kind == int(mujoco.mjtGeom.mjGEOM_CAPSULE), np.abs(up[..., 2]) * size[:, 1] + size[:, 0],
-                              size[:, 0]))
-    return z - reach
-
-
-_BOX_TYPE = int(mujoco.mjtGeom.mjGEOM_BOX)
-
-
 def _part_colour(group: str) -> list[float]:
     return {"spine": [0.8, 0.6, 0.4, 1], "head": [0.9, 0.75, 0.6, 1], "arm_l": [0.3, 0.5, 0.9, 1],
             "arm_r": [0.9, 0.35, 0.3, 1], "leg_l": [0.3, 0.6, 0.95, 1], "leg_r": [0.95, 0.45, 0.35, 1]}[group]

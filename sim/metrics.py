@@ -5,7 +5,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .humanoid import Humanoid, geom_bottoms_posed
+from .humanoid import Humanoid
+from .stance import geom_bottoms_posed
 from .reference import Reference
 from .simulation import SimResult
 

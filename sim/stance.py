@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from . import quat
+
 STANCE_HEIGHT = 0.03   # m: a sole this close to the floor it stands on
 STANCE_SPEED = 0.6     # m/s: ... and moving slower than this over the ground
 FLOOR_WINDOW = 1.0     # s: the rolling window of the lowest sole
@@ -267,19 +269,17 @@ def _shares(stance: np.ndarray, xy: np.ndarray, com: np.ndarray, sides: np.ndarr
     return np.divide(share, total, out=np.zeros_like(share), where=total > 1e-9)
 
 
-def _geom_bottom(model: mujoco.MjModel, data: mujoco.MjData, g: int) -> float:
-    z = data.geom_xpos[g, 2]
-    rz = data.geom_xmat[g].reshape(3, 3)[2]
-    size = model.geom_size[g]
-    kind = model.geom_type[g]
-    if kind == mujoco.mjtGeom.mjGEOM_BOX:
-        return float(z - np.abs(rz) @ size)
-    if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
-        return float(z - abs(rz[2]) * size[1] - size[0])
-    return float(z - size[0])
-
-
 _BOX = int(mujoco.mjtGeom.mjGEOM_BOX)  # numpy compares a plain int far faster than the binding's enum
+_CAPSULE = int(mujoco.mjtGeom.mjGEOM_CAPSULE)
+
+
+def _bottoms(z: np.ndarray, down: np.ndarray, kinds: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+    """Lowest z of geoms centred at height ``z`` (..., G), ``down`` (..., G, 3) row 2 of each one's world
+    rotation: a box reaches |row| . half-sizes below its centre, a capsule its half-length along its axis
+    and its radius, a sphere its radius."""
+    along = np.where(kinds == _BOX, np.einsum("...gi,gi->...g", np.abs(down), sizes),
+                     np.where(kinds == _CAPSULE, np.abs(down[..., 2]) * sizes[:, 1], 0.0))
+    return z - along - np.where(kinds == _BOX, 0.0, sizes[:, 0])
 
 
 def geom_bottoms(model: mujoco.MjModel, data: mujoco.MjData, geoms: np.ndarray) -> np.ndarray:
@@ -294,7 +294,29 @@ def geom_bottoms(model: mujoco.MjModel, data: mujoco.MjData, geoms: np.ndarray) 
         (G,) lowest z of each geom, world, m.
     """
     geoms = np.asarray(geoms, dtype=int)
-    if len(geoms) and (model.geom_type[geoms] == _BOX).all():
-        rz = data.geom_xmat[geoms][:, 6:9]  # row 2 of each rotation
-        return data.geom_xpos[geoms, 2] - np.einsum("ij,ij->i", np.abs(rz), model.geom_size[geoms])
-    return np.array([_geom_bottom(model, data, int(g)) for g in geoms])
+    return _bottoms(data.geom_xpos[geoms, 2], data.geom_xmat[geoms][:, 6:9], model.geom_type[geoms],
+                    model.geom_size[geoms])
+
+
+def geom_bottoms_posed(model: mujoco.MjModel, body_ids: np.ndarray, body_pos: np.ndarray, body_quat: np.ndarray,
+                       geoms) -> np.ndarray:
+    """Lowest world z of ``geoms`` from recorded body poses, (K, len(geoms)), with no kinematics pass.
+
+    Args:
+        model: the model holding the geoms.
+        body_ids: (n,) the MuJoCo body of each recorded pose column.
+        body_pos: (K, n, 3) body origins, world.
+        body_quat: (K, n, 4) body orientations, world, w first.
+        geoms: the geoms (boxes, capsules or spheres) on those bodies.
+
+    Returns:
+        (K, len(geoms)) the bottoms, world, m, the same as MuJoCo's geom poses give at those body poses.
+    """
+    geoms = np.asarray(geoms, dtype=int)
+    column = {int(b): i for i, b in enumerate(np.asarray(body_ids).tolist())}
+    cols = [column[int(model.geom_bodyid[g])] for g in geoms]
+    rot = quat.to_matrix(body_quat[:, cols])                                # (K, G, 3, 3)
+    z = body_pos[:, cols, 2] + np.einsum("kgj,gj->kg", rot[:, :, 2, :], model.geom_pos[geoms])
+    # Row 2 of each geom's world rotation: how far each of its local axes reaches down.
+    down = np.einsum("kgj,gji->kgi", rot[:, :, 2, :], quat.to_matrix(model.geom_quat[geoms]))
+    return _bottoms(z, down, model.geom_type[geoms], model.geom_size[geoms])

@@ -114,7 +114,7 @@ def test_no_self_collision(walk_sim):
 
 
 def _lowest_point(model, data, g) -> float:
-    """Independent of humanoid._geom_bottom: corners of boxes, end spheres of capsules."""
+    """Independent of stance.geom_bottoms: corners of boxes, end spheres of capsules."""
     pos = data.geom_xpos[g]
     R = data.geom_xmat[g].reshape(3, 3)
     size = model.geom_size[g]
