@@ -255,26 +255,38 @@ def replace_channels(
 EDIT_FINGERPRINT = "v2:"  # the prefix of ``edit_fingerprint``'s digests (older bakes kept action_fingerprint's)
 
 
-def _keyframe_digest(action: bpy.types.Action, attrs: tuple[str, ...]) -> str:
-    """sha256 over every F-curve's path, index, key count and extrapolation and its keys' ``attrs`` (2 floats
-    each) and interpolation, independent of F-curve order."""
+def _keyframe_digest(action: bpy.types.Action, keys) -> str | None:
+    """sha256 over every F-curve's path, index, key count and extrapolation and the bytes ``keys(fc, n)``
+    gives for its n keys, independent of F-curve order; None as soon as ``keys`` gives None."""
     h = hashlib.sha256()
     entries = sorted(
         _iter_fcurves_with_slot(action),
         key=lambda e: (e[0], e[1].data_path, e[1].array_index),
     )
     for ident, fc in entries:
-        kps = fc.keyframe_points
-        n = len(kps)
+        n = len(fc.keyframe_points)
         h.update(("%s|%s|%d|%d|%s\n" % (ident, fc.data_path, fc.array_index, n, fc.extrapolation)).encode())
+        data = keys(fc, n)
+        if data is None:
+            return None
+        h.update(data)
+    return h.hexdigest()
+
+
+def _read_keys(attrs: tuple[str, ...]):
+    """``keys`` for ``_keyframe_digest``: each key's ``attrs`` (2 floats each) and its interpolation, as stored."""
+    def read(fc, n: int) -> bytes:
+        kps = fc.keyframe_points
+        parts = []
         for attr in attrs:
             buf = np.empty(2 * n, dtype=np.float32)
             kps.foreach_get(attr, buf)
-            h.update(buf.tobytes())
+            parts.append(buf.tobytes())
         kinds = np.empty(n, dtype=np.int32)
         kps.foreach_get("interpolation", kinds)
-        h.update(kinds.tobytes())
-    return h.hexdigest()
+        parts.append(kinds.tobytes())
+        return b"".join(parts)
+    return read
 
 
 def edit_fingerprint(action: bpy.types.Action) -> str:
@@ -284,7 +296,7 @@ def edit_fingerprint(action: bpy.types.Action) -> str:
     The bake's keys are linear, whose handles do not shape the curve, so handles are left out: reading them
     doubled the cost, a twentieth of a second on a long 120 fps clip.
     """
-    return EDIT_FINGERPRINT + _keyframe_digest(action, ("co",))
+    return EDIT_FINGERPRINT + _keyframe_digest(action, _read_keys(("co",)))
 
 
 def written_edit_fingerprint(action: bpy.types.Action, frames: np.ndarray, channels: list[Channel]) -> str:
@@ -294,30 +306,24 @@ def written_edit_fingerprint(action: bpy.types.Action, frames: np.ndarray, chann
     curve (or key count) is read after all.
     """
     frames = np.asarray(frames, dtype=np.float64).ravel()
-    n = len(frames)
     by_curve = {(ch.data_path, ch.index): ch for ch in channels}
-    co = np.empty(2 * n, dtype=np.float32)
+    co = np.empty(2 * len(frames), dtype=np.float32)
     co[0::2] = frames
-    kinds = np.full(n, _linear_enum_value(), dtype=np.int32).tobytes()
-    h = hashlib.sha256()
-    entries = sorted(
-        _iter_fcurves_with_slot(action),
-        key=lambda e: (e[0], e[1].data_path, e[1].array_index),
-    )
-    for ident, fc in entries:
+    kinds = np.full(len(frames), _linear_enum_value(), dtype=np.int32).tobytes()
+
+    def written(fc, n: int) -> bytes | None:
         ch = by_curve.get((fc.data_path, fc.array_index))
-        if ch is None or len(fc.keyframe_points) != n:
-            return edit_fingerprint(action)
-        h.update(("%s|%s|%d|%d|%s\n" % (ident, fc.data_path, fc.array_index, n, fc.extrapolation)).encode())
+        if ch is None or n != len(frames):
+            return None
         co[1::2] = np.asarray(ch.values, dtype=np.float64).ravel()
-        h.update(co.tobytes())
-        h.update(kinds)
-    return EDIT_FINGERPRINT + h.hexdigest()
+        return co.tobytes() + kinds
+    digest = _keyframe_digest(action, written)
+    return edit_fingerprint(action) if digest is None else EDIT_FINGERPRINT + digest
 
 
 def action_fingerprint(action: bpy.types.Action) -> str:
     """sha256 over all keyframe data (handles included), independent of F-curve order."""
-    return _keyframe_digest(action, ("co", "handle_left", "handle_right"))
+    return _keyframe_digest(action, _read_keys(("co", "handle_left", "handle_right")))
 
 
 # --------------------------------------------------------------------------
