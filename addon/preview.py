@@ -545,14 +545,14 @@ def render_contact_sheet(scene, obj, filepath: str, frames: int = 8, resolution:
             clipped = np.where(whole[:, None], along, np.clip(along, lo - margin, hi + margin))
             lo, hi = min(lo, float(clipped.min())), max(hi, float(clipped.max()))
             zmax = max(zmax, float(np.clip(up_, zmin, zmax + margin).max()))
+        # Each half is d wide and the frame is 2 d * aspect high; leave room for the labels.
+        wide = max((hi - lo) / 0.86, 0.4)
         if fit_height:
-            # As tall as the figures and props reach, at the width the action needs (even, for the halves).
-            wide = max((hi - lo) / 0.86, 0.4)
+            # As tall as the figures and props reach, at the width the action needs.
             needed = (zmax - zmin) / ((1.0 - LABEL_BAND) * 0.9) * 1.1
             h = min(h, max(w // 4, int(math.ceil(w * needed / (2.0 * wide)))))
         aspect = h / w
-        # Each half is d wide and the frame is 2 d * aspect high; leave room for the labels.
-        d = max((hi - lo) / 0.86, 0.4, (zmax - zmin) / (2.0 * aspect * (1.0 - LABEL_BAND) * 0.9))
+        d = max(wide, (zmax - zmin) / (2.0 * aspect * (1.0 - LABEL_BAND) * 0.9))
         frame_h = 2.0 * d * aspect
         zc = zmin - 0.04 * frame_h + frame_h / 2.0  # a little floor below the feet
         mid = (lo + hi) / 2.0

@@ -272,8 +272,9 @@ class StuntDoubleSettings(bpy.types.PropertyGroup):
         description="When the root actuator lets go of the figure",
         items=(
             ('AUTO', "Auto", ("Release the root when the world wins: a hard blow, the ground gone from under "
-                              "the feet, or pushed too far off the capture; it takes hold again once the figure "
-                              "stands supported, upright and near the capture's path")),
+                              "the feet, the centre of mass held out past the feet (a trip), or pushed too far "
+                              "off the capture; it takes hold again once the figure stands supported, upright "
+                              "and near the capture's path")),
             ('KEYED', "Keyed", "The root holds as Root Strength says (key it to release it); no automatic release"),
             ('NEVER', "Never", "The root always holds (the figure is steered onto the capture whatever hits it)"),
         ),
