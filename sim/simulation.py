@@ -98,7 +98,6 @@ _BLOCKING = np.zeros(2 * _OTHER + 1, dtype=bool)  # by code sum: this figure aga
 _BLOCKING[_OWN + _OTHER] = True
 _TOWARDS_OWN = np.zeros(_OTHER + 1)  # by geom2's code: +1 if the contact normal points into the figure
 _TOWARDS_OWN[_OWN], _TOWARDS_OWN[_OTHER] = 1.0, -1.0
-_ONES3 = np.ones(3)
 _INV_SQRT3 = 1.0 / math.sqrt(3.0)
 
 
@@ -994,11 +993,7 @@ class Simulation:
         """Height of the double's lowest foot above the ground straight below it (inf: none below)."""
         m, d = self.model, self.data
         feet = self._foot_geoms
-        if self._foot_half is not None:
-            # Box feet: the lowest corner lies |R_z| . half-size below the centre.
-            bottoms = (d.geom_xpos[feet, 2] - (np.abs(d.geom_xmat[feet][:, 6:9]) * self._foot_half) @ _ONES3).tolist()
-        else:
-            bottoms = geom_bottoms(m, d, feet).tolist()
+        bottoms = geom_bottoms(m, d, feet).tolist()
         xpos = self._geom_xpos
         gaps = []
         for i, g in enumerate(self._foot_list):
@@ -1326,8 +1321,6 @@ class Simulation:
         self._foot_geoms = np.asarray(h.foot_geoms, dtype=int)
         self._foot_list = self._foot_geoms.tolist()
         self._foot_bodies = {g: int(m.geom_bodyid[g]) for g in self._foot_list}
-        boxes = len(self._foot_list) and (m.geom_type[self._foot_geoms] == int(mujoco.mjtGeom.mjGEOM_BOX)).all()
-        self._foot_half = m.geom_size[self._foot_geoms].copy() if boxes else None
 
     def advance(self, steps: int) -> bool:
         """Run up to ``steps`` control steps; False once the range is done.
