@@ -8,6 +8,9 @@ falls on every engine alike. Each line gives the median and the minimum over the
 - simulate / its own mj_step: the controlled simulation's stepping loop against the mj_step calls inside
   it (timed in the same run): what the controller adds to the physics of that very motion; fixed gains
   (MANUAL) the same for a fixed-gain run, and MRAC adds: the adaptive run's ratio less the fixed-gain run's;
+- bare numpy servo loop / its own mj_step: the same model stepped by a loop that does only what every
+  tracking step must (spring targets and their error, joint feedforward, root targets, the torque-limit
+  test, recording) and nothing state-dependent: the floor of a controller written in numpy;
 - simulate / replayed mj_step: the same against mj_step from each state the run recorded, stepped again
   with no controller (the same motion with its own contacts);
 - simulate / mj_step, held pose: against plain mj_step from the first state with the servos holding their
@@ -61,6 +64,63 @@ def raw_step_time(sim) -> float:
     for _ in range(sim.ref.steps):
         mujoco.mj_step(model, data, sim.h.substeps)
     return time.thread_time() - t
+
+
+def minimal_loop_times(sim) -> tuple[float, float]:
+    """A bare servo loop in numpy on the same model: the least Python per step this design can have.
+
+    From the run's first state, each control step writes the capture's spring targets and differences
+    the pose against them (one MuJoCo call), forms the joint feedforward M qacc + bias into the applied
+    force, sets the root actuator's targets and lead, scales the joint torques into their limits and tests
+    them, steps, and records the pose: what every tracking step of the real loop has to do. No contacts,
+    release, bracing, adaptation or support. Returns CPU seconds of the loop and of its mj_step calls.
+    """
+    import mujoco
+    sim._set_targets(0)  # springs, gains and the root target of the first step
+    m, d, h, t = sim.model, sim.data, sim.h, sim.targets
+    nj = len(h.joint_ids)
+    q0, v0, rq, rd, a0 = (int(h.joint_qpos[0, 0]), int(h.joint_dofs[0, 0]), int(h.root_qpos[0]),
+                          int(h.root_dofs[0]), int(h.root_actuators[0]))
+    spring, qpos, qvel = m.qpos_spring[q0:q0 + 4 * nj], d.qpos, d.qvel[v0:v0 + 3 * nj]
+    applied, root_force = d.qfrc_applied[v0:v0 + 3 * nj], d.qfrc_applied[rd:rd + 6]
+    err_all, mq = np.zeros(m.nv), np.zeros(m.nv)
+    err, mq_joint, mq_root = err_all[v0:v0 + 3 * nj], mq[v0:v0 + 3 * nj], mq[rd:rd + 6]
+    kp, kv = m.jnt_stiffness[h.joint_ids].repeat(3), m.dof_damping[v0:v0 + 3 * nj].copy()
+    inv_limit = (1.0 / sim.gains.torque_limit).repeat(3)
+    lead, ctrl = sim._lead6.copy(), d.ctrl[a0:a0 + 6]
+    mocap_pos, mocap_quat = d.mocap_pos[h.mocap_id], d.mocap_quat[h.mocap_id]
+    own_q, own_v = d.qpos[rq:], d.qvel[rd:]
+    ids = h.body_ids
+    xpos, xquat = d.xpos[int(ids[0]):int(ids[0]) + len(ids)], d.xquat[int(ids[0]):int(ids[0]) + len(ids)]
+    rows = sim.ref.steps
+    rec_q, rec_v = np.zeros((rows + 1, len(own_q))), np.zeros((rows + 1, len(own_v)))
+    rec_x, rec_r = np.zeros((rows + 1, len(ids), 3)), np.zeros((rows + 1, len(ids), 4))
+    tau, scratch = np.zeros(3 * nj), np.zeros(3 * nj)
+    inside = 0.0
+    clock, step, sub = time.thread_time, mujoco.mj_step, h.substeps
+    start = clock()
+    for k in range(rows):
+        spring[:] = t.joint_quats_flat[k]
+        mujoco.mj_differentiatePos(m, err_all, 1.0, qpos, m.qpos_spring)
+        np.multiply(kv, t.joint_angvel_flat[k], applied)
+        mujoco.mj_mulM(m, d, mq, t.qacc[k])
+        mq += d.qfrc_bias
+        applied += mq_joint
+        mocap_pos[:] = t.root_pos[k]
+        mocap_quat[:] = t.root_quat[k]
+        np.multiply(t.root_vel_local[k], lead, ctrl)
+        root_force[:] = mq_root
+        np.multiply(kp, err, tau)
+        tau += applied
+        tau -= np.multiply(kv, qvel, scratch)
+        tau *= inv_limit
+        if tau.dot(tau) > 1e9:
+            break
+        t0 = clock()
+        step(m, d, sub)
+        inside += clock() - t0
+        rec_q[k + 1], rec_v[k + 1], rec_x[k + 1], rec_r[k + 1] = own_q, own_v, xpos, xquat
+    return clock() - start, inside
 
 
 def replay_step_time(sim) -> float:
@@ -156,10 +216,13 @@ class Worker:
         sim = job.figure
         replay = replay_step_time(sim)
         summary = job.finish(obj)
+        minimal, minimal_physics = minimal_loop_times(
+            self.runner.SimulationJob(scene, obj, start, end, settings).figure)
         # Blender-side costs are wall times (job.timings), so they are set against the loop's wall time.
         whole, whole_physics = timed_operator(bpy, start, end)
         out.update(raw=raw_step_time(self.runner.SimulationJob(scene, obj, start, end, settings).figure), replay=replay,
                    operator=whole, operator_physics=whole_physics,
+                   minimal=minimal, minimal_physics=minimal_physics,
                    sample=job.timings["sample"], bake=job.timings["bake"], build=job.timings["build"],
                    simulate_wall=job.timings["simulate"],
                    duration=(end - start) / fps,
@@ -301,6 +364,8 @@ def report_clip(engines: list[Engine], label: str, samples: list[list[dict]]) ->
         ("simulate / its own mj_step", adaptive, ".2f"),
         ("  fixed gains (MANUAL)", manual, ".2f"),
         ("  MRAC adds", [[a - m for a, m in zip(av, mv)] for av, mv in zip(adaptive, manual)], "+.2f"),
+        ("  bare numpy servo loop / its own mj_step", [[s["minimal"] / s["minimal_physics"] for s in mine]
+                                                        for mine in samples], ".2f"),
         ("simulate / replayed mj_step", [[s["ADAPTIVE"] / s["replay"] for s in mine] for mine in samples], ".2f"),
         ("simulate / mj_step, held pose", [[s["ADAPTIVE"] / s["raw"] for s in mine] for mine in samples], ".2f"),
         ("Simulate Range operator / its mj_step, wall", [[s["operator"] / s["operator_physics"] for s in mine]
