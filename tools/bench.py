@@ -339,14 +339,15 @@ def interleaved(engines: list[Engine], repeats: int, **cmd) -> list[list[dict]]:
 
 def table(engines: list[Engine], rows: list[tuple[str, list[list[float]], str]]) -> None:
     """One line per quantity: median and minimum on each engine."""
-    print(f"  {'':34s}" + "".join(f"{e.name:>22s}" for e in engines))
-    print(f"  {'':34s}" + "".join(f"{'median':>12s}{'min':>10s}" for _ in engines))
+    width = max(len(label) for label, _, _ in rows)
+    print(f"  {'':{width}s}" + "".join(f"{e.name:>22s}" for e in engines))
+    print(f"  {'':{width}s}" + "".join(f"{'median':>12s}{'min':>10s}" for _ in engines))
     def cell(value: float, width: int, fmt: str) -> str:  # fmt such as ".2f" or "+.2f"
         sign = "+" if fmt.startswith("+") else ""
         return format(value, f">{sign}{width}{fmt.lstrip('+')}")
     for label, per_engine, fmt in rows:
         cells = "".join(cell(statistics.median(v), 12, fmt) + cell(min(v), 10, fmt) for v in per_engine)
-        print(f"  {label:34s}{cells}")
+        print(f"  {label:{width}s}{cells}")
 
 
 def engine_rows(samples: list[list[dict]], key: str) -> list[tuple[str, list[list[float]], str]]:
@@ -364,8 +365,8 @@ def report_clip(engines: list[Engine], label: str, samples: list[list[dict]]) ->
         ("simulate / its own mj_step", adaptive, ".2f"),
         ("  fixed gains (MANUAL)", manual, ".2f"),
         ("  MRAC adds", [[a - m for a, m in zip(av, mv)] for av, mv in zip(adaptive, manual)], "+.2f"),
-        ("  bare numpy servo loop / its own mj_step", [[s["minimal"] / s["minimal_physics"] for s in mine]
-                                                        for mine in samples], ".2f"),
+        ("  a bare numpy servo loop / its own mj_step", [[s["minimal"] / s["minimal_physics"] for s in mine]
+                                                          for mine in samples], ".2f"),
         ("simulate / replayed mj_step", [[s["ADAPTIVE"] / s["replay"] for s in mine] for mine in samples], ".2f"),
         ("simulate / mj_step, held pose", [[s["ADAPTIVE"] / s["raw"] for s in mine] for mine in samples], ".2f"),
         ("Simulate Range operator / its mj_step, wall", [[s["operator"] / s["operator_physics"] for s in mine]
