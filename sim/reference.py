@@ -150,10 +150,10 @@ class Reference:
         rest = skeleton.rest_rotations
         parents = skeleton.parents[1:]
         rest_rel = np.einsum("nji,njk->nik", rest[parents], rest[1:])
-        pose_rel = np.einsum("fnji,fnjk->fnik", world_rot[:, parents], world_rot[:, 1:])
-        local = np.einsum("nji,fnjk->fnik", rest_rel, pose_rel)
+        local = transpose_times(rest_rel[None], transpose_times(world_rot[:, parents], world_rot[:, 1:]))
         q_joint = quat.continuous(quat.from_matrix(local))
-        q_root = quat.continuous(quat.from_matrix(world_rot[:, 0]))
+        q_world = quat.from_matrix(world_rot)  # every bone's, once: the root's track and the glitch checks
+        q_root = quat.continuous(q_world[:, 0])
         p_root = world_heads[:, 0]
 
         # Velocities at the samples by (central) differences, in seconds.
@@ -184,9 +184,30 @@ class Reference:
             joint_quats=quat.slerp(q_joint[i0], q_joint[i0 + 1], alpha[:, None]),
             joint_angvel=lerp(w_joint), heads=lerp(world_heads),
             world_rot=world_rot, world_heads=world_heads,
-            glitch_frames=_glitches(frames, fps, world_rot[:, skeleton.lengths >= GLITCH_MIN_BONE], world_heads),
-            small_glitches=_small_glitches(frames, fps, world_rot, skeleton.lengths < GLITCH_MIN_BONE),
+            glitch_frames=_glitches(frames, fps, q_world[:, skeleton.lengths >= GLITCH_MIN_BONE], world_heads),
+            small_glitches=_small_glitches(frames, fps, q_world, skeleton.lengths < GLITCH_MIN_BONE),
         )
+
+
+def transpose_times(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Batched ``a^T @ b`` of 3 x 3 matrices, bit for bit ``np.einsum("...ji,...jk->...ik", a, b)``.
+
+    The three products of each entry are summed in einsum's order (j = 0, 1, 2) in whole-array
+    operations, which takes half einsum's time on a capture's thousands of frames.
+
+    Args:
+        a: (..., 3, 3) matrices, transposed in the product.
+        b: (..., 3, 3) matrices; broadcasts against ``a``.
+
+    Returns:
+        (..., 3, 3) the products.
+    """
+    out = a[..., 0, :, None] * b[..., 0, None, :]
+    term = np.empty_like(out)
+    for j in (1, 2):
+        np.multiply(a[..., j, :, None], b[..., j, None, :], out=term)
+        out += term
+    return out
 
 
 def _angular_velocity(q: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -209,22 +230,22 @@ GLITCH_LINEAR_SPEED = 15.0    # m/s of the root
 GLITCH_MIN_BONE = 0.08        # m; fingers and thumbs in optical capture spin freely
 
 
-def _glitches(frames: np.ndarray, fps: float, world_rot: np.ndarray, world_heads: np.ndarray) -> np.ndarray:
-    """Frames whose step to the next frame is physically implausible (marker swaps, pops)."""
+def _glitches(frames: np.ndarray, fps: float, q: np.ndarray, world_heads: np.ndarray) -> np.ndarray:
+    """Frames whose step to the next frame is physically implausible (marker swaps, pops); ``q`` (F, n, 4)
+    the bones' world rotations."""
     if len(frames) < 2:
         return np.zeros(0)
-    q = quat.from_matrix(world_rot)
     dt = np.diff(frames) / fps
     spin = (quat.angle_between(q[:-1], q[1:]).max(axis=1) if q.shape[1] else np.zeros(len(dt))) / dt
     speed = np.linalg.norm(np.diff(world_heads[:, 0], axis=0), axis=1) / dt
     return frames[:-1][(spin > GLITCH_ANGULAR_SPEED) | (speed > GLITCH_LINEAR_SPEED)]
 
 
-def _small_glitches(frames: np.ndarray, fps: float, world_rot: np.ndarray, short: np.ndarray) -> tuple:
+def _small_glitches(frames: np.ndarray, fps: float, q_world: np.ndarray, short: np.ndarray) -> tuple:
     bones = np.flatnonzero(short)
     if len(frames) < 2 or len(bones) == 0:
         return ()
-    q = quat.from_matrix(world_rot[:, bones])
+    q = q_world[:, bones]
     spin = quat.angle_between(q[:-1], q[1:]) / (np.diff(frames) / fps)[:, None]
     f_idx, b_idx = np.nonzero(spin > GLITCH_ANGULAR_SPEED)
     return tuple((float(frames[f]), int(bones[b])) for f, b in zip(f_idx, b_idx))

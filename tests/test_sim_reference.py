@@ -279,3 +279,33 @@ def test_pop_and_root_jump_are_flagged_as_glitches():
     r = Reference.from_samples(cap.skeleton, cap.frames, cap.fps, world, heads, cap.frame_start, cap.frame_end)
     f = cap.frames
     assert set(r.glitch_frames.tolist()) == {f[19], f[20], f[39]}
+
+
+@pytest.mark.parametrize("a_shape, b_shape", [((40, 7, 3, 3), (40, 7, 3, 3)), ((1, 7, 3, 3), (40, 7, 3, 3)),
+                                              ((7, 3, 3), (7, 3, 3))])
+def test_transpose_times_is_einsum_bit_for_bit(a_shape, b_shape):
+    """The from_samples rest- and parent-relative products: einsum's very sums, in whole-array operations."""
+    rng = np.random.default_rng(7)
+    a, b = rng.normal(size=a_shape) * 10.0 ** rng.integers(-3, 3, a_shape), rng.normal(size=b_shape)
+    got = reference.transpose_times(a, b)
+    assert np.array_equal(got, np.einsum("...ji,...jk->...ik", a, b))
+    assert got.shape == np.broadcast_shapes(a_shape, b_shape)
+
+
+def test_glitch_checks_on_shared_quaternions_match_per_bone_conversion(skel):
+    """The glitch checks take the world quaternions from_samples converts once: the same answer as converting the
+    long and the short bones' matrices apart."""
+    rng = np.random.default_rng(3)
+    world_rot = quat.to_matrix(quat.normalize(rng.normal(size=(30, 5, 4))))
+    heads = np.cumsum(rng.normal(scale=0.2, size=(30, 5, 3)), axis=0)
+    frames = np.arange(30.0)
+    long = np.array([True, True, False, True, False])
+    q_world = quat.from_matrix(world_rot)
+    assert np.array_equal(reference._glitches(frames, FPS, q_world[:, long], heads),
+                          reference._glitches(frames, FPS, quat.from_matrix(world_rot[:, long]), heads))
+    small = reference._small_glitches(frames, FPS, q_world, ~long)
+    q_short = quat.from_matrix(world_rot[:, ~long])
+    spin = quat.angle_between(q_short[:-1], q_short[1:]) * FPS
+    f_idx, b_idx = np.nonzero(spin > reference.GLITCH_ANGULAR_SPEED)
+    assert small == tuple((float(frames[f]), int(np.flatnonzero(~long)[b])) for f, b in zip(f_idx, b_idx))
+    assert small, "random rotations at 30 fps spin past the glitch speed"
