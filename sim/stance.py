@@ -108,13 +108,21 @@ def soles_along(model: mujoco.MjModel, qpos_rows: np.ndarray, geoms: np.ndarray,
     bodies = np.asarray(bodies, dtype=int)
     mass = model.body_mass[bodies]
     K, G = len(qpos_rows), len(geoms)
-    # Only the kinematics runs per row; the soles and the centre of mass are worked out on all rows at once.
-    centres, down = np.empty((K, G, 3)), np.empty((K, G, 3))
-    body_xy = np.empty((K, len(bodies), 2))
+    # Only the kinematics runs per row, and each row copies the spans of geoms and bodies asked about (views
+    # bound once); the soles and the centre of mass are worked out on all rows at once.
+    g0, g1 = _span(geoms)
+    b0, b1 = _span(bodies)
+    pos, mat = np.empty((K, g1 - g0, 3)), np.empty((K, g1 - g0, 9))
+    xy = np.empty((K, b1 - b0, 2))
+    views = None
     for k, data in _kinematics_along(model, qpos_rows):
-        centres[k] = data.geom_xpos[geoms]
-        down[k] = data.geom_xmat[geoms, 6:9]
-        body_xy[k] = data.xipos[bodies, :2]
+        if views is None:
+            views = data.geom_xpos[g0:g1], data.geom_xmat[g0:g1], data.xipos[b0:b1, :2]
+        pos[k], mat[k], xy[k] = views
+    # np.take lays the picks out row-major (an advanced index between slices need not): the products below then
+    # take the same path, bit for bit, as on arrays filled row by row.
+    centres, body_xy = np.take(pos, geoms - g0, axis=1), np.take(xy, bodies - b0, axis=1)
+    down = np.take(mat[..., 6:9], geoms - g0, axis=1)
     sole = _bottoms(centres[..., 2], down, model.geom_type[geoms], model.geom_size[geoms])
     com = np.matmul(mass, body_xy) / mass.sum()
     return sole, centres[..., :2].copy(), com
@@ -136,11 +144,20 @@ def geom_bottoms_along(model: mujoco.MjModel, qpos_rows: np.ndarray, geoms, qpos
         (K, len(geoms)) lowest z of each geom per row, world, m.
     """
     geoms = np.asarray(geoms, dtype=int)
-    z, down = np.empty((len(qpos_rows), len(geoms))), np.empty((len(qpos_rows), len(geoms), 3))
+    g0, g1 = _span(geoms)
+    pos, mat = np.empty((len(qpos_rows), g1 - g0, 3)), np.empty((len(qpos_rows), g1 - g0, 9))
+    views = None
     for k, data in _kinematics_along(model, qpos_rows, qpos_adr):
-        z[k] = data.geom_xpos[geoms, 2]
-        down[k] = data.geom_xmat[geoms, 6:9]
-    return _bottoms(z, down, model.geom_type[geoms], model.geom_size[geoms])
+        if views is None:
+            views = data.geom_xpos[g0:g1], data.geom_xmat[g0:g1]
+        pos[k], mat[k] = views
+    return _bottoms(np.take(pos[..., 2], geoms - g0, axis=1), np.take(mat[..., 6:9], geoms - g0, axis=1),
+                    model.geom_type[geoms], model.geom_size[geoms])
+
+
+def _span(ids: np.ndarray) -> tuple[int, int]:
+    """The smallest ``lo, hi`` with every id in ``lo:hi`` (0, 0 for none)."""
+    return (int(ids.min()), int(ids.max()) + 1) if len(ids) else (0, 0)
 
 
 def _kinematics_along(model: mujoco.MjModel, qpos_rows: np.ndarray, qpos_adr: int = 0):

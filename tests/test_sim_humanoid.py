@@ -267,3 +267,35 @@ def test_kinematic_replay(naming, motion):
     assert err[::10].max() < 1e-9      # 100 Hz steps 0, 10, 20 ... are the 30 fps samples 0, 3, 6 ...
     assert err.mean() < 1.5e-3
     assert err.max() < 0.03
+
+
+def test_soles_along_matches_a_per_row_reading(walk_sim):
+    """stance.soles_along and geom_bottoms_along copy spans of geoms and bodies per row; the same numbers as reading
+    just the geoms and bodies asked about, row by row (feet in any order, bodies a subset)."""
+    s = walk_sim
+    m = s.model
+    rows = np.repeat(m.qpos0[None], 40, axis=0)
+    rows[:, s.h.root_qpos] = np.concatenate([s.ref.root_pos[:40], s.ref.root_quat[:40]], axis=1)
+    rows[:, s.h.joint_qpos] = s.ref.joint_quats[:40]
+    for feet, bodies in [(np.asarray(s.h.foot_geoms, dtype=int), np.asarray(s.h.body_ids, dtype=int)),
+                         (np.asarray(s.h.foot_geoms, dtype=int)[::-1], np.asarray(s.h.body_ids, dtype=int)[[3, 0, 7]])]:
+        _check_soles_along(m, rows, feet, bodies)
+
+
+def _check_soles_along(m, rows, feet, bodies):
+    d = mujoco.MjData(m)
+    centres, bottoms, xy = [], [], []
+    for q in rows:
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        centres.append(d.geom_xpos[feet].copy())
+        bottoms.append(sim.stance.geom_bottoms(m, d, feet))
+        xy.append(d.xipos[bodies, :2].copy())
+    mass = m.body_mass[bodies]
+    sole, got_xy, com = sim.stance.soles_along(m, rows, feet, bodies)
+    np.testing.assert_allclose(sole, np.array(bottoms), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(got_xy, np.array(centres)[..., :2])
+    np.testing.assert_array_equal(com, np.matmul(mass, np.array(xy)) / mass.sum())
+    np.testing.assert_array_equal(sim.stance.geom_bottoms_along(m, rows, feet), sole)
+    empty = sim.stance.soles_along(m, rows, np.zeros(0, dtype=int), bodies)
+    assert empty[0].shape == (40, 0) and empty[1].shape == (40, 0, 2)
