@@ -131,7 +131,10 @@ def figure_height(world_heads: np.ndarray) -> float:
     Returns:
         The largest head-to-head extent along x, y or z in any frame, m (no head top added).
     """
-    return float(np.max(np.ptp(world_heads, axis=1)))
+    # Bones first, so the extremes are elementwise maxima over the bones' frame arrays (5x np.ptp's axis-1 pass;
+    # the same values, max and min pick them exactly).
+    by_bone = np.ascontiguousarray(np.moveaxis(np.asarray(world_heads, dtype=float), 1, 0))
+    return float(np.max(by_bone.max(axis=0) - by_bone.min(axis=0)))
 
 
 @dataclass
@@ -294,7 +297,7 @@ def _add_character(spec: mujoco.MjSpec, inp: CharacterModelInput, prefix: str, b
     # around a natural pose whatever the rig's rest pose is (Bandai's lies flat).
     center = _mean_quats(joint_quats)
     joint_quats = quat.mul(quat.conj(center)[None], joint_quats)
-    observed = np.degrees(quat.angle_between(np.broadcast_to([1.0, 0, 0, 0], joint_quats.shape), joint_quats))
+    observed = np.degrees(quat.angle_from_identity(joint_quats))
     observed_max = observed.max(axis=0) if len(observed) else np.zeros(n - 1)
     mass_scale = body_mass / anth.REFERENCE_MASS
     contype, conaffinity = bits

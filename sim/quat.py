@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
-    "angle_between", "canonical", "conj", "continuous", "exp", "from_matrix", "log", "mul", "normalize",
-    "rotate", "slerp", "to_matrix",
+    "angle_between", "angle_from_identity", "canonical", "conj", "continuous", "exp", "from_matrix", "log", "mul",
+    "normalize", "rotate", "slerp", "to_matrix",
 ]
 
 
@@ -227,6 +227,23 @@ def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """
     dot = np.abs(np.sum(normalize(a) * normalize(b), axis=-1))
     return 2.0 * np.arccos(np.clip(dot, -1.0, 1.0))
+
+
+def angle_from_identity(q: np.ndarray) -> np.ndarray:
+    """Rotation angle (radians) of each quaternion: bit for bit ``angle_between`` from the identity.
+
+    Against the identity the dot product of the normalised pair is the normalised ``w`` exactly (the
+    other three terms are zeros), so only ``w`` is divided.
+
+    Args:
+        q: (..., 4) quaternions, w first (normalised here); the sign does not matter.
+
+    Returns:
+        (...,) the angle of each rotation, radians in [0, pi].
+    """
+    q = np.asarray(q, dtype=float)
+    w = q[..., 0] / np.linalg.norm(q, axis=-1)
+    return 2.0 * np.arccos(np.clip(np.abs(w), -1.0, 1.0))
 
 
 def continuous(q: np.ndarray) -> np.ndarray:

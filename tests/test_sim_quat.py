@@ -218,3 +218,21 @@ def test_the_braces_scalar_slerp_and_angle_are_quats():
     np.testing.assert_allclose(scalar, quat.slerp(a, b, t), atol=1e-12)
     angles = np.array([simulation._angle4(x.tolist(), y.tolist()) for x, y in zip(a, b)])
     np.testing.assert_allclose(angles, quat.angle_between(a, b), atol=1e-12)
+
+
+def test_angle_from_identity_is_angle_between_bit_for_bit():
+    """The joint-range measurement's shortcut: the very angles angle_between gives from the identity, any scale or
+    sign, including the identity itself and half turns."""
+    rng = np.random.default_rng(11)
+    q = rng.normal(size=(500, 7, 4)) * rng.uniform(0.1, 10.0, size=(500, 7, 1))
+    q[0, 0], q[0, 1], q[0, 2], q[0, 3] = [1, 0, 0, 0], [-2, 0, 0, 0], [0, 1, 0, 0], [1e-9, 0, 0, -3]
+    identity = np.broadcast_to([1.0, 0, 0, 0], q.shape)
+    assert np.array_equal(quat.angle_from_identity(q), quat.angle_between(identity, q))
+
+
+def test_figure_height_is_the_largest_extent():
+    from sim_fixtures import humanoid
+    rng = np.random.default_rng(5)
+    heads = rng.normal(size=(60, 9, 3))
+    assert humanoid.figure_height(heads) == float(np.max(np.ptp(heads, axis=1)))
+    assert humanoid.figure_height(heads[:1]) == float(np.max(np.ptp(heads[:1], axis=1)))
