@@ -129,19 +129,21 @@ def to_matrix(q: np.ndarray) -> np.ndarray:
         (..., 3, 3) rotation matrices; ``R @ v`` rotates ``v`` by ``q``.
     """
     q = np.asarray(q, dtype=float)
-    # Component rows, not (..., 4) rows: each product then streams through memory once.
-    w, x, y, z = np.ascontiguousarray(np.moveaxis(q, -1, 0)) / np.sqrt(np.einsum("...i,...i->...", q, q))
-    m = np.empty((9,) + q.shape[:-1])
-    m[0] = 1 - 2 * (y * y + z * z)
-    m[1] = 2 * (x * y - z * w)
-    m[2] = 2 * (x * z + y * w)
-    m[3] = 2 * (x * y + z * w)
-    m[4] = 1 - 2 * (x * x + z * z)
-    m[5] = 2 * (y * z - x * w)
-    m[6] = 2 * (x * z - y * w)
-    m[7] = 2 * (y * z + x * w)
-    m[8] = 1 - 2 * (x * x + y * y)
-    return np.ascontiguousarray(np.moveaxis(m, 0, -1)).reshape(q.shape[:-1] + (3, 3))
+    # Component arrays (each product streams through memory once), written straight into the (..., 9) rows: no
+    # transposed copies in or out.
+    norm = np.sqrt(np.einsum("...i,...i->...", q, q))
+    w, x, y, z = (q[..., i] / norm for i in range(4))
+    m = np.empty(q.shape[:-1] + (9,))
+    m[..., 0] = 1 - 2 * (y * y + z * z)
+    m[..., 1] = 2 * (x * y - z * w)
+    m[..., 2] = 2 * (x * z + y * w)
+    m[..., 3] = 2 * (x * y + z * w)
+    m[..., 4] = 1 - 2 * (x * x + z * z)
+    m[..., 5] = 2 * (y * z - x * w)
+    m[..., 6] = 2 * (x * z - y * w)
+    m[..., 7] = 2 * (y * z + x * w)
+    m[..., 8] = 1 - 2 * (x * x + y * y)
+    return m.reshape(q.shape[:-1] + (3, 3))
 
 
 def log(q: np.ndarray) -> np.ndarray:

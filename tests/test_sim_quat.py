@@ -236,3 +236,22 @@ def test_figure_height_is_the_largest_extent():
     heads = rng.normal(size=(60, 9, 3))
     assert humanoid.figure_height(heads) == float(np.max(np.ptp(heads, axis=1)))
     assert humanoid.figure_height(heads[:1]) == float(np.max(np.ptp(heads[:1], axis=1)))
+
+
+def _to_matrix_by_component_rows(q):
+    """to_matrix as it was written before (component rows, transposed in and out): the twin it must match."""
+    q = np.asarray(q, dtype=float)
+    w, x, y, z = np.ascontiguousarray(np.moveaxis(q, -1, 0)) / np.sqrt(np.einsum("...i,...i->...", q, q))
+    m = np.empty((9,) + q.shape[:-1])
+    m[0], m[1], m[2] = 1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)
+    m[3], m[4], m[5] = 2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)
+    m[6], m[7], m[8] = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
+    return np.ascontiguousarray(np.moveaxis(m, 0, -1)).reshape(q.shape[:-1] + (3, 3))
+
+
+@pytest.mark.parametrize("shape", [(4,), (13, 4), (50, 9, 4)])
+def test_to_matrix_bit_for_bit_as_component_rows(shape):
+    rng = np.random.default_rng(17)
+    q = rng.normal(size=shape) * rng.uniform(0.2, 5.0, size=shape[:-1] + (1,))
+    got = quat.to_matrix(q)
+    assert np.array_equal(got, _to_matrix_by_component_rows(q)) and got.flags.c_contiguous
