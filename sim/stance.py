@@ -107,7 +107,7 @@ def soles_along(model: mujoco.MjModel, qpos_rows: np.ndarray, geoms: np.ndarray,
     geoms = np.asarray(geoms, dtype=int)
     bodies = np.asarray(bodies, dtype=int)
     mass = model.body_mass[bodies]
-    K, G = len(qpos_rows), len(geoms)
+    K = len(qpos_rows)
     # Only the kinematics runs per row, and each row copies the spans of geoms and bodies asked about (views
     # bound once); the soles and the centre of mass are worked out on all rows at once.
     g0, g1 = _span(geoms)
