@@ -328,13 +328,17 @@ class Simulation:
         self._ref_stands = self._ref_support.any(axis=1).tolist()
         standing = self.stance.standing_feet()
         self._com_outside = self.stance.com_outside(standing).tolist()
-        # Per step, the foot geoms of the sides the capture stands on (lists: read one step at a time).
+        # Per step, the foot geoms of the sides the capture stands on: step k's are
+        # ``_support_feet[_support_at[k]:_support_at[k + 1]]``. Per-step tables here are flat Python lists:
+        # read one step at a time (a numpy scalar costs more than the arithmetic), and a list per step would
+        # be thousands of objects for the garbage collector to count and, in Blender's heap, to sweep.
         foot_geoms = np.asarray(humanoid.foot_geoms, dtype=int)
-        self._support_feet = [foot_geoms[row].tolist() for row in standing]
+        self._support_feet = np.broadcast_to(foot_geoms, standing.shape)[standing].tolist()
+        self._support_at = np.concatenate([[0], np.cumsum(standing.sum(axis=1))]).tolist()
         self._root_body = int(humanoid.body_ids[0])
         self._com_out_steps = 0  # control steps the centre of mass has been held out past its feet
-        # Read one step at a time: Python lists (a numpy scalar costs more than the arithmetic).
-        self._share_list = self.stance.share.tolist()
+        self._n_feet = self.stance.share.shape[1]
+        self._share_flat = self.stance.share.ravel().tolist()  # step k, foot i at k * n_feet + i
         self._share_any = self.stance.share.any(axis=1).tolist()
         self._near_glitch = reference.near_glitches(GLITCH_SECONDS).tolist()
         # A floor that follows the capture's stance height: its offset from the built height per step.
@@ -361,12 +365,16 @@ class Simulation:
         self._foot_of_geom[feet] = np.arange(len(feet))
         self._foot_of_list = self._foot_of_geom.tolist()
         # Foot friction per step: the capture's grip while the root holds, plain friction once released.
-        self._grip_list = self.stance.grip(settings.friction).tolist() if len(feet) else None
-        self._grip_last = len(self._grip_list) - 1 if self._grip_list is not None else 0
+        # The rows change only at contact changes: each step names the first row of its run of equal rows,
+        # and a row is written into MuJoCo only when that changes (-1: plain friction).
+        self._grip_rows = self.stance.grip(settings.friction) if len(feet) else None
+        self._grip_run = _run_starts(self._grip_rows).tolist() if len(feet) else None
+        self._grip_last = len(self._grip_rows) - 1 if len(feet) else 0
         self._grip_feet = feet
         self._grip_now = None
         self._full_grip = [float(settings.friction)] * len(feet)
-        self._stance_xy_list = self.stance.xy.tolist() if len(feet) else None
+        # Step k, foot i: the captured foot's x, y at 2 (k * n_feet + i).
+        self._stance_xy_flat = self.stance.xy.ravel().tolist() if len(feet) else None
         self._push, self._no_torque = np.zeros(3), np.zeros(3)
         # Per foot: the load-weighted sum of its contact points and the load (Python floats: a handful).
         self._foot_cop = [[0.0, 0.0, 0.0] for _ in feet]
@@ -723,12 +731,11 @@ class Simulation:
             floor = self._floor_path[k if k < self._floor_last else self._floor_last]
             if floor != self._floor_now:  # it follows the stance height: mostly still between steps
                 self._floor_z[2] = self._floor_now = floor
-        if self._grip_list is not None:
-            grip = self._grip_list[k if k < self._grip_last else self._grip_last] if not self.release.released \
-                else self._full_grip
-            if grip != self._grip_now:  # lists of a few floats: cheaper to compare than to write
-                self._grip_column[self._grip_feet] = grip
-                self._grip_now = grip
+        if self._grip_run is not None:
+            run = -1 if self.release.released else self._grip_run[k if k < self._grip_last else self._grip_last]
+            if run != self._grip_now:  # cheaper to compare than to write
+                self._grip_column[self._grip_feet] = self._full_grip if run < 0 else self._grip_rows[run]
+                self._grip_now = run
         # Apply this interval's hits, clear the last one's.
         if self._hit_bodies:
             d.xfrc_applied[self._hit_bodies] = 0.0
@@ -924,20 +931,21 @@ class Simulation:
         fx, fy, fz = mq[rd:rd + 3].tolist()
         if fz <= 0.0:
             return  # the capture accelerates down faster than gravity: nothing for the ground to carry
-        shares = self._share_list[k]
-        xy = self._stance_xy_list[k]
+        base = k * self._n_feet
+        shares, xy = self._share_flat, self._stance_xy_flat
         xpos = self._geom_xpos
         foot_list = self._foot_list
         loads = []
         total = 0.0
         for i in self._feet_on:
-            share = shares[i]
+            share = shares[base + i]
             if share <= 0.0:
                 continue
             # A foot that has come away from where the capture plants it cannot take the capture's load
             # (the capture pivots or skates on it): the root keeps carrying that share.
             x, y, _ = xpos[foot_list[i]].tolist()
-            sx, sy = xy[i]
+            at = 2 * (base + i)
+            sx, sy = xy[at], xy[at + 1]
             miss = math.hypot(x - sx, y - sy)
             if miss >= FOOT_MISS_FULL:
                 continue
@@ -1033,12 +1041,13 @@ class Simulation:
         of its support by a fraction of a stride; a trip far more). Feet that touch nothing are
         ``_unsupported``'s.
         """
-        if not self._support_feet[k] or not self._feet_on or k < SETTLE_IN_STEPS:
+        first, stop = self._support_at[k], self._support_at[k + 1]
+        if first == stop or not self._feet_on or k < SETTLE_IN_STEPS:
             return None
         # The double's feet where the capture stands on them (contact timing differs by a few hundredths of a
         # second at every heel strike; where the feet are does not).
         xpos = self._geom_xpos
-        feet = [xpos[g].tolist()[:2] for g in self._support_feet[k]]
+        feet = [xpos[g].tolist()[:2] for g in self._support_feet[first:stop]]
         px, py, _ = self.data.subtree_com[self._root_body].tolist()
         com_outside = self._com_outside[k]
         # Outside the hull is never further than the nearest foot: close to one, the hull need not be built.
@@ -1617,6 +1626,15 @@ def _check_speeds(characters: list[Simulation], first: int, stop: int) -> None:
     if bad:
         characters[0].k = min(bad)
         characters[0]._diverged("runaway velocity")
+
+
+def _run_starts(rows: np.ndarray) -> np.ndarray:
+    """(K,) int: for each row, the index of the first row of the run of equal rows it belongs to."""
+    if not len(rows):
+        return np.zeros(0, dtype=int)
+    starts = np.ones(len(rows), dtype=bool)
+    starts[1:] = (rows[1:] != rows[:-1]).any(axis=1)
+    return np.maximum.accumulate(np.where(starts, np.arange(len(rows)), 0))
 
 
 def _descends_from(parents: np.ndarray) -> np.ndarray:

@@ -5,6 +5,7 @@ must run every motion with the default settings without diverging and track it c
 """
 from __future__ import annotations
 
+import importlib
 import math
 
 import mujoco
@@ -194,3 +195,32 @@ def test_settings_defaults_and_control_dt():
     assert sim.SimSettings(control_rate=200.0).control_dt == pytest.approx(0.005)
     with pytest.raises(Exception):
         s.body_mass = 80.0  # frozen
+
+
+def test_run_starts_names_the_first_row_of_each_run_of_equal_rows():
+    rng = np.random.default_rng(7)
+    rows = rng.integers(0, 2, size=(200, 3)).astype(float)
+    rows[50:80] = rows[50]  # a long run
+    simulation = importlib.import_module("stunt_double.sim.simulation")
+    starts = simulation._run_starts(rows)
+    for k in range(len(rows)):
+        first = k
+        while first > 0 and (rows[first - 1] == rows[k]).all():
+            first -= 1
+        assert starts[k] == first
+    assert simulation._run_starts(np.zeros((0, 2))).shape == (0,)
+
+
+def test_a_run_keeps_few_objects_for_the_garbage_collector():
+    """Per-step tables are flat lists: a list per step would be thousands of objects for every collection to
+    count (and, in Blender's large heap, a full collection every few runs)."""
+    import gc
+    cap = clip_capture("walk", "unity", duration=10.0)
+    gc.collect()
+    before = len(gc.get_objects())
+    s = prepare(cap)
+    s.run()
+    gc.collect()
+    added = len(gc.get_objects()) - before
+    assert s.ref.steps > 900
+    assert added < 500, f"{added} objects tracked by the garbage collector for {s.ref.steps} steps"
