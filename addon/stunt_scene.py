@@ -31,6 +31,9 @@ from .blendmath.rotations import EULER_ORDERS, euler_compatible, matrix_to_euler
 PROP_GROUP = "Object Transforms"
 START_OVERLAP = 0.02  # m: a figure this deep inside a collider at the first frame is a set-up mistake
 FLOOR_SNAP = 0.05  # m: a capture floor this close to z = 0 is Blender's ground; the colliders move with it
+# ContactLog's per-pair bits: a figure against a Static collider, two different figures, a figure against a
+# collider no figure had touched before.
+_STATIC_HIT, _FIGURES, _UNTOUCHED = 1, 2, 4
 
 
 def scene_armatures(scene, active) -> list:
@@ -75,8 +78,6 @@ class ContactLog(StepObserver):
         self.penetration = np.zeros(K + 1)                     # m, deepest figure-static overlap per step
         self.static_contacts = np.zeros(K + 1, dtype=int)
         self.figure_contacts = np.zeros(K + 1, dtype=int)      # contacts between two figures
-        self._any_static = bool(self.static_geom.any())
-        self._several = len(world.characters) > 1
         self.scales = np.array([s.impact_scale for s in settings])
         self._scaled = bool(np.any(self.scales != 1.0))
         self._extra: list[tuple[int, np.ndarray]] = []
@@ -86,6 +87,19 @@ class ContactLog(StepObserver):
         self.first_figure_contact: int | None = None
         self._untouched = np.zeros(m.ngeom, dtype=bool)        # collider geoms no figure has touched yet
         self._untouched[list(self.collider_of)] = True
+        # What a contact between two geoms means to the record, as bits per (geom1, geom2): read with one
+        # lookup per step instead of a dozen numpy passes over the contacts.
+        figure = self.owner >= 0
+        one_side = figure[:, None] & ~figure[None, :]
+        code = np.zeros((m.ngeom, m.ngeom), dtype=np.int8)
+        hit = one_side & self.static_geom[None, :]
+        code[hit | hit.T] |= _STATIC_HIT
+        code[figure[:, None] & figure[None, :] & (self.owner[:, None] != self.owner[None, :])] |= _FIGURES
+        touch = one_side & self._untouched[None, :]
+        code[touch | touch.T] |= _UNTOUCHED
+        self._code = code
+        self._code_flat = code.reshape(-1)                     # a view: clearing _UNTOUCHED in _code shows here
+        self._stride = np.array([m.ngeom, 1], dtype=np.int32)
 
     def before_step(self, k: int) -> None:
         """Apply last step's scaled contact forces over this one."""
@@ -111,32 +125,35 @@ class ContactLog(StepObserver):
         if not n:
             return
         geoms = d.contact.geom[:n]
-        own = self.owner[geoms]
-        figure = own >= 0
-        # Each part only where the scene has what it watches: Static colliders, untouched ones, other figures.
-        if self._any_static:
-            stat = self.static_geom[geoms]
-            hit = (figure[:, 0] & stat[:, 1]) | (figure[:, 1] & stat[:, 0])
-            if hit.any():
-                self.static_contacts[k] = int(hit.sum())
-                self.penetration[k] = max(0.0, -float(d.contact.dist[:n][hit].min()))
-        if len(self.first_contact) < len(self.collider_of):
-            touching = geoms[figure.any(axis=1)].ravel()
+        codes = self._code_flat[geoms @ self._stride]
+        seen = int(np.bitwise_or.reduce(codes))
+        # Each part only where this step has what it watches: Static colliders, untouched ones, other figures.
+        if seen & _STATIC_HIT:
+            hit = (codes & _STATIC_HIT).astype(bool)
+            self.static_contacts[k] = int(hit.sum())
+            self.penetration[k] = max(0.0, -float(d.contact.dist[:n][hit].min()))
+        if seen & _UNTOUCHED:
+            touching = geoms[(codes & _UNTOUCHED).astype(bool)].ravel()
             for g in np.unique(touching[self._untouched[touching]]).tolist():
                 self.first_contact[self.collider_of[g]] = k
                 self._untouched[g] = False
-        pair = None
-        if self._several:
-            pair = figure[:, 0] & figure[:, 1] & (own[:, 0] != own[:, 1])
-            self.figure_contacts[k] = int(pair.sum())
-            if self.first_figure_contact is None and pair.any():
+                self._code[g, :] &= ~_UNTOUCHED
+                self._code[:, g] &= ~_UNTOUCHED
+        if seen & _FIGURES:
+            self.figure_contacts[k] = int(np.count_nonzero(codes & _FIGURES))
+            if self.first_figure_contact is None:
                 self.first_figure_contact = k
-        if not self._scaled:
-            return
-        if pair is None:
-            pair = np.zeros(n, dtype=bool)
+        if self._scaled:
+            self._scale_forces(geoms, codes)
+
+    def _scale_forces(self, geoms: np.ndarray, codes: np.ndarray) -> None:
+        """Queue ``(impact_scale - 1)`` times this step's contact force from other figures and moving props."""
+        d = self.world.data
+        own = self.owner[geoms]
+        figure = own >= 0
         mover = self.mover_geom[geoms]
         m = self.world.model
+        pair = (codes & _FIGURES).astype(bool)
         for i in np.flatnonzero(pair | (figure[:, 0] & mover[:, 1]) | (figure[:, 1] & mover[:, 0])):
             mujoco.mj_contactForce(m, d, int(i), self._force6)
             frame = d.contact.frame[i].reshape(3, 3)

@@ -426,6 +426,7 @@ class Simulation:
         self._carries_of_geom = self._carries[self.model.geom_bodyid]
         self._carry_bits = [sum(1 << j for j in np.flatnonzero(row).tolist()) for row in self._carries_of_geom]
         self._uncarried_by_bits: dict[int, np.ndarray] = {}
+        self._carry_bits_np = np.array(self._carry_bits, dtype=np.int64) if nj < 63 else None
         self._limb_give_decay = np.full(nj, math.exp(-reference.dt / RESPONSE_TIME))
         # Per geom of this figure: the give the hardest blow on it leaves in each joint (those carrying it,
         # and a share in the rest of the body).
@@ -751,12 +752,15 @@ class Simulation:
     def _uncarried(self) -> np.ndarray:
         """(nj,) bool: the ball joints that carry none of this step's contacts (a blocked limb is not a heavy one)."""
         d = self.data
-        if d.ncon > _FEW_CONTACTS:  # a scene's props: one numpy pass over them all
+        if d.ncon > _FEW_CONTACTS and self._carry_bits_np is not None:  # a scene's props: one numpy pass
+            mask = int(np.bitwise_or.reduce(self._carry_bits_np[d.contact.geom.ravel()]))
+        elif d.ncon > _FEW_CONTACTS:
             return ~np.logical_or.reduce(self._carries_of_geom[d.contact.geom.ravel()], axis=0)
-        bits = self._carry_bits
-        mask = 0
-        for g1, g2 in self.data.contact.geom.tolist():
-            mask |= bits[g1] | bits[g2]
+        else:
+            bits = self._carry_bits
+            mask = 0
+            for g1, g2 in self.data.contact.geom.tolist():
+                mask |= bits[g1] | bits[g2]
         free = self._uncarried_by_bits.get(mask)
         if free is None:
             if len(self._uncarried_by_bits) > 1024:  # a tumbling figure touches many combinations
@@ -1547,7 +1551,7 @@ class StepObserver:
 
 
 def step_world(characters: list[Simulation], steps: int, movers=None, observer: StepObserver | None = None,
-               prop_dofs: np.ndarray | None = None) -> None:
+               prop_dofs: np.ndarray | slice | None = None) -> None:
     """The one stepping loop: every figure (and kinematic mover) of one world, up to ``steps`` control steps.
 
     A lone figure is a world of one. The figures' recorded velocities are checked once at the end (a
@@ -1559,7 +1563,8 @@ def step_world(characters: list[Simulation], steps: int, movers=None, observer: 
         steps: the most control steps to take (fewer at the range's end).
         movers: the world's ``world.Movers``, or None without props.
         observer: called around every step, or None.
-        prop_dofs: the dofs of props that may run away (not the figures', not kinematic), or None.
+        prop_dofs: the dofs of props that may run away (not the figures', not kinematic): indices or a slice,
+            or None.
 
     Raises:
         SimulationDiverged: non-finite state or a runaway velocity (reported by the first figure).
@@ -1848,7 +1853,9 @@ class SceneSimulation:
             props[world.dof_adr[name]:world.dof_adr[name] + 6] = False
         for c in characters:
             props[c._v_span] = False
-        self._prop_dofs = np.flatnonzero(props) if props.any() else None
+        dofs = np.flatnonzero(props)
+        self._prop_dofs = None if not len(dofs) else (
+            slice(int(dofs[0]), int(dofs[-1]) + 1) if dofs[-1] - dofs[0] + 1 == len(dofs) else dofs)
         self.movers.drive(self.data, 0)
         mujoco.mj_forward(self.model, self.data)
         self.movers.record(self.data, 0)

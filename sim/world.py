@@ -242,8 +242,13 @@ class Movers:
         self.dt = dt
         self.names = [c.name for c in world.movers]
         self._ids = np.array([world.body_ids[n] for n in self.names], dtype=int)
-        # Rows past the range hold the settling of the props after it.
-        self._all = np.zeros((steps + 1 + extra, len(self.names), 7))
+        # Rows past the range hold the settling of the props after it: positions and orientations apart, so
+        # that each step's are one copy out of MuJoCo's arrays (a slice when the movers' bodies run in order).
+        self._pos = np.zeros((steps + 1 + extra, len(self.names), 3))
+        self._quat = np.zeros((steps + 1 + extra, len(self.names), 4))
+        ids = self._ids
+        in_order = len(ids) and (np.diff(ids) == 1).all()
+        self._bodies = slice(int(ids[0]), int(ids[-1]) + 1) if in_order else ids
         self.paths = {}
         for c in world.movers:
             if c.role != "KINEMATIC":
@@ -307,10 +312,10 @@ class Movers:
             k: the row to write: the control step, past K for the settling.
         """
         if len(self._ids):
-            self._all[k, :, :3] = data.xpos[self._ids]
-            self._all[k, :, 3:] = data.xquat[self._ids]
+            self._pos[k] = data.xpos[self._bodies]
+            self._quat[k] = data.xquat[self._bodies]
 
     @property
     def poses(self) -> dict[str, np.ndarray]:
-        """(K+1, 7) recorded world pose per mover (views into one array)."""
-        return {n: self._all[:, i] for i, n in enumerate(self.names)}
+        """(K+1, 7) recorded world pose [x y z qw qx qy qz] per mover."""
+        return {n: np.concatenate([self._pos[:, i], self._quat[:, i]], axis=1) for i, n in enumerate(self.names)}

@@ -11,6 +11,7 @@ import math
 import bpy
 import demo_scenes
 import numpy as np
+import pytest
 from blend_helpers import bone_heads, clip_range, import_bvh, simulate_built
 
 
@@ -186,3 +187,42 @@ def test_a_figure_alone_stands_on_the_scene_ground(empty_file, shared_data, addo
     assert 0.25 <= heights["CAPTURE"][0] <= 0.35
     assert heights["ZERO"][0] == 0.0
     assert heights["CAPTURE"][1] - heights["ZERO"][1] >= 0.2
+
+
+@pytest.mark.parametrize("name", ["obstacle", "kick", "topple"])
+def test_contact_record_matches_the_contacts(empty_file, shared_data, addon, run_scene, monkeypatch, name):
+    """The contact record, step by step, is what the step's contacts say: figure-Static contacts and their
+    depth, contacts between two figures, and the step each collider was first touched."""
+    stunt_scene = importlib.import_module(addon.__name__ + ".addon.stunt_scene")
+    read = stunt_scene.ContactLog._read
+    wrong, firsts = [], {}
+
+    def checked(log, k):
+        read(log, k)
+        d = log.world.data
+        geoms = d.contact.geom[:d.ncon]
+        own = log.owner[geoms]
+        figure = own >= 0
+        stat = log.static_geom[geoms]
+        hit = (figure[:, 0] & stat[:, 1]) | (figure[:, 1] & stat[:, 0])
+        depth = max(0.0, -float(d.contact.dist[:d.ncon][hit].min())) if hit.any() else 0.0
+        pair = figure[:, 0] & figure[:, 1] & (own[:, 0] != own[:, 1])
+        if (log.static_contacts[k], log.penetration[k], log.figure_contacts[k]) != (hit.sum(), depth, pair.sum()):
+            wrong.append(k)
+        for g in geoms[figure.any(axis=1)].ravel().tolist():
+            if g in log.collider_of:
+                firsts.setdefault(log.collider_of[g], k)
+        if pair.any():
+            firsts.setdefault(None, k)
+
+    monkeypatch.setattr(stunt_scene.ContactLog, "_read", checked)
+    built = getattr(demo_scenes, "scene_" + name)(shared_data)
+    job = run_scene(built)
+    figure_first = firsts.pop(None, None)
+    print(f"{name}: first contacts {firsts}, first figure contact {figure_first}, "
+          f"{int(job.contacts.static_contacts.sum())} figure-static and {int(job.contacts.figure_contacts.sum())} "
+          f"figure-figure contact-steps")
+    assert not wrong, f"the record differs from the contacts at steps {wrong[:10]}"
+    assert job.contacts.first_contact == firsts
+    assert job.contacts.first_figure_contact == figure_first
+    assert firsts or figure_first is not None  # the scene's figures do touch something
