@@ -29,6 +29,7 @@ KINEMATIC_MASS = 1e5  # kg: nothing a figure does slows it down
 CONTACT_SOLREF = [0.0025, 1.0]
 CONTACT_SOLIMP = [0.95, 0.99, 0.001, 0.5, 2.0]
 PROP_SOLREF = [0.005, 1.0]  # two 2.5 ms substeps; a longer step keeps props at two of its own
+SOLVER_TOLERANCE = 1e-5  # Newton's stop with colliders (MuJoCo's default 1e-8 is kept by a figure alone)
 
 
 def _prop_solref(spec: mujoco.MjSpec) -> list[float]:
@@ -150,6 +151,10 @@ def add_colliders(spec: mujoco.MjSpec, colliders: list[Collider], characters: in
         # unconstrained acceleration converges to the same solution in less time (about 7 % of the
         # stepping in a scene with a pile of boxes).
         spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_WARMSTART
+        # Newton stops at a relative improvement of SOLVER_TOLERANCE instead of MuJoCo's 1e-8: the last
+        # iterations refine the contact forces far below what the contacts' own softness decides, and
+        # every iteration refactors the Hessian of a figure with the props it touches.
+        spec.option.tolerance = SOLVER_TOLERANCE
     if any(c.role == "DYNAMIC" for c in colliders):
         # A prop at rest (a box on the floor, a stack before anyone comes by) sleeps: MuJoCo drops it from
         # collision and the solver until something awake touches it or a force is applied to it. The
