@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from sim_fixtures import clip_capture, sim
 
-from stunt_double.sim import humanoid, pipeline, quat, stance
+from stunt_double.sim import humanoid, pipeline, quat, stance, world
 from stunt_double.sim.schedule import Impulse, StrengthSchedule
 from stunt_double.sim.world import Collider
 
@@ -393,3 +393,16 @@ def test_a_runaway_figure_is_reported_at_its_first_bad_step():
         scene.advance(100, _Kick(scene.data, dof, 30, 1500.0))
     assert "runaway velocity" in str(info.value)
     assert info.value.frame == pytest.approx(float(scene.ref.frame_of_step(31)))
+
+
+def test_colliders_loosen_only_the_scene_solver():
+    """A world with colliders stops Newton at world.SOLVER_TOLERANCE; a figure alone and figures without
+    colliders keep MuJoCo's own 1e-8, so their bakes do not change with the scene's setting."""
+    cap = clip_capture("walk", "unity", duration=1.0)
+    box = Collider("box", "DYNAMIC", "BOX", size=(0.2, 0.2, 0.2), position=(0.0, -3.0, 0.2), mass=5.0)
+    alone = pipeline.prepare_scene([character(cap)], cap.frame_start, cap.frame_end)
+    pair = pipeline.prepare_scene([character(cap), character(cap)], cap.frame_start, cap.frame_end)
+    props = pipeline.prepare_scene([character(cap)], cap.frame_start, cap.frame_end, [box])
+    default = mujoco.MjModel.from_xml_string("<mujoco/>").opt.tolerance
+    assert alone.model.opt.tolerance == pair.model.opt.tolerance == default
+    assert props.model.opt.tolerance == world.SOLVER_TOLERANCE > default
