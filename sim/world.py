@@ -29,6 +29,7 @@ KINEMATIC_MASS = 1e5  # kg: nothing a figure does slows it down
 CONTACT_SOLREF = [0.0025, 1.0]
 CONTACT_SOLIMP = [0.95, 0.99, 0.001, 0.5, 2.0]
 PROP_SOLREF = [0.005, 1.0]  # two 2.5 ms substeps; a longer step keeps props at two of its own
+SOLVER_TOLERANCE = 1e-5  # Newton's stop with colliders (MuJoCo's default 1e-8 is kept by a figure alone)
 
 
 def _prop_solref(spec: mujoco.MjSpec) -> list[float]:
@@ -150,6 +151,10 @@ def add_colliders(spec: mujoco.MjSpec, colliders: list[Collider], characters: in
         # unconstrained acceleration converges to the same solution in less time (about 7 % of the
         # stepping in a scene with a pile of boxes).
         spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_WARMSTART
+        # Newton stops at a relative improvement of SOLVER_TOLERANCE instead of MuJoCo's 1e-8: the last
+        # iterations refine the contact forces far below what the contacts' own softness decides, and
+        # every iteration refactors the Hessian of a figure with the props it touches.
+        spec.option.tolerance = SOLVER_TOLERANCE
     if any(c.role == "DYNAMIC" for c in colliders):
         # A prop at rest (a box on the floor, a stack before anyone comes by) sleeps: MuJoCo drops it from
         # collision and the solver until something awake touches it or a force is applied to it. The
@@ -242,8 +247,13 @@ class Movers:
         self.dt = dt
         self.names = [c.name for c in world.movers]
         self._ids = np.array([world.body_ids[n] for n in self.names], dtype=int)
-        # Rows past the range hold the settling of the props after it.
-        self._all = np.zeros((steps + 1 + extra, len(self.names), 7))
+        # Rows past the range hold the settling of the props after it: positions and orientations apart, so
+        # that each step's are one copy out of MuJoCo's arrays (a slice when the movers' bodies run in order).
+        self._pos = np.zeros((steps + 1 + extra, len(self.names), 3))
+        self._quat = np.zeros((steps + 1 + extra, len(self.names), 4))
+        ids = self._ids
+        in_order = len(ids) and (np.diff(ids) == 1).all()
+        self._bodies = slice(int(ids[0]), int(ids[-1]) + 1) if in_order else ids
         self.paths = {}
         for c in world.movers:
             if c.role != "KINEMATIC":
@@ -307,10 +317,10 @@ class Movers:
             k: the row to write: the control step, past K for the settling.
         """
         if len(self._ids):
-            self._all[k, :, :3] = data.xpos[self._ids]
-            self._all[k, :, 3:] = data.xquat[self._ids]
+            self._pos[k] = data.xpos[self._bodies]
+            self._quat[k] = data.xquat[self._bodies]
 
     @property
     def poses(self) -> dict[str, np.ndarray]:
-        """(K+1, 7) recorded world pose per mover (views into one array)."""
-        return {n: self._all[:, i] for i, n in enumerate(self.names)}
+        """(K+1, 7) recorded world pose [x y z qw qx qy qz] per mover."""
+        return {n: np.concatenate([self._pos[:, i], self._quat[:, i]], axis=1) for i, n in enumerate(self.names)}
