@@ -278,7 +278,7 @@ class Simulation:
         self._strength_changed[1:] = np.any(self._s_joint[1:] != self._s_joint[:-1], axis=1)
         self._gains_dirty = True
         self._unit_dirty = True
-        self._unit_gains = self._frequency_factors = self._strength = self._kcache = None
+        self._unit_gains = self._frequency_factors = self._strength = self._kcache = self._may_adapt = None
         # Model-following errors and rates for adaptation, joints then root; the root's rows are
         # written in place by _control_root.
         self._e_all, self._de_all = np.zeros((nj + 2, 3)), np.zeros((nj + 2, 3))
@@ -533,11 +533,13 @@ class Simulation:
             self.deps[:nj][rows] = w_now[rows] - r.joint_angvel[k][rows]
             self._joints_zero = False
         if root:
-            qpos, qvel = self._root_qpos, self._root_qvel
-            self.eps[nj] = qpos[:3] - r.root_pos[k]
-            self.deps[nj] = qvel[:3] - r.root_linvel[k]
-            mujoco.mju_subQuat(self.eps[nj + 1], qpos[3:], r.root_quat[k])
-            self.deps[nj + 1] = qvel[3:] - r.root_angvel[k]
+            # Every step of a released figure: through views bound once (``_bind_views``).
+            (e_pos, e_rot), (de_pos, de_rot) = self._model_root_rows
+            (pos, rot), (lin, ang) = self._root_now
+            np.subtract(pos, r.root_pos[k], e_pos)
+            np.subtract(lin, r.root_linvel[k], de_pos)
+            mujoco.mju_subQuat(e_rot, rot, r.root_quat[k])
+            np.subtract(ang, r.root_angvel[k], de_rot)
         self._model_zero = False
 
     def _recover_need(self, k: int) -> int:
@@ -641,7 +643,7 @@ class Simulation:
         # The spring target is the model's pose unless a joint saturates (rewritten below then).
         err = self._aim_joints(q_m)
         w_now = self._joint_qvel()
-        (kp, kp_dof, kv_track_dof, kv_dof), (_, s_dof, may_adapt) = self._joint_gains(k, phase, omega)
+        (kp, kp_dof, kv_track_dof, kv_dof), (_, s_dof) = self._joint_gains(k, phase, omega)
         # tau = kp err + kv (w_m - w) + ff, with -kv w left to MuJoCo's implicit joint damping; the
         # passive floor of the damping pulls towards rest, not towards the model. The applied force is
         # formed in MuJoCo's own array where the joints are contiguous.
@@ -709,9 +711,9 @@ class Simulation:
                 free = self._uncarried() if d.ncon else None
                 joints = active[:nj]
                 if free is not None:
-                    np.logical_and(may_adapt, free, joints)
+                    np.logical_and(self._adapting(), free, joints)
                 else:
-                    joints[:] = may_adapt
+                    joints[:] = self._adapting()
                 if clamped:
                     joints &= ~over
                 active[nj:] = s_root >= 0.5
@@ -776,8 +778,17 @@ class Simulation:
             self._uncarried_by_bits[mask] = free
         return free
 
+    def _adapting(self) -> np.ndarray:
+        """(nj,) bool: the joints strong enough (and heavy enough) to adapt their estimates at this strength.
+
+        Asked only on adaptation steps: a yielding limb's strength changes every step.
+        """
+        if self._may_adapt is None:
+            self._may_adapt = (self._strength[0] >= 0.5) & self.gains.adapts
+        return self._may_adapt
+
     def _joint_gains(self, k: int, phase: float, omega: np.ndarray):
-        """((kp per joint, kp, kv_track, kv per dof), (strength per joint, per dof or None, may adapt)).
+        """((kp per joint, kp, kv_track, kv per dof), (strength per joint, per dof or None)).
 
         kp = s I w^2 and kv = 2 zeta s I w: the unit gains (s = 1) change with adaptation and in the
         recover window, the strength s with the schedule and a yielding limb; each part is redone only
@@ -804,13 +815,13 @@ class Simulation:
         yielding = self._limb_yielding
         if yielding or self._was_yielding or self._strength_changed_list[k] or self._strength is None:
             s_joint = self._s_joint[k] * (1.0 - self._limb_give) if yielding else self._s_joint[k]
-            full = bool((s_joint == 1.0).all())  # full strength: the unit gains as they are
-            # Joints strong enough (and heavy enough) to adapt their estimates.
-            self._strength = s_joint, None if full else s_joint.repeat(3), (s_joint >= 0.5) & g.adapts
+            full = bool(np.logical_and.reduce(s_joint == 1.0))  # full strength: the unit gains as they are
+            self._strength = s_joint, None if full else s_joint.repeat(3)
+            self._may_adapt = None
             self._gains_dirty = True
         self._was_yielding = yielding
         if self._gains_dirty:
-            s_joint, s_dof, _ = self._strength
+            s_joint, s_dof = self._strength
             unit_kp, unit_kp_dof, unit_kv_dof = self._unit_gains
             if s_dof is None:
                 kp, kp_dof, kv_track_dof = unit_kp, unit_kp_dof, unit_kv_dof
@@ -1270,9 +1281,11 @@ class Simulation:
         """Arms out while a released figure tips or drops; back in once it is down or re-acquired."""
         if not self._brace_arms:
             return
-        _, tilt, height = self._root_offsets(k)
-        falling = self.release.released and (tilt > BRACE_TILT or height < -BRACE_DROP) and \
-            self._root_qpos[2] > 0.25 * self.h.figure_height + self.h.floor_height
+        # A figure held, or already down, is not falling: its tilt and drop need not be measured.
+        falling = self.release.released and self._root_qpos[2] > 0.25 * self.h.figure_height + self.h.floor_height
+        if falling:
+            _, tilt, height = self._root_offsets(k)
+            falling = tilt > BRACE_TILT or height < -BRACE_DROP
         rate = BRACE_RATE * self.ref.dt
         self.brace = min(1.0, self.brace + rate) if falling else max(0.0, self.brace - rate)
 
@@ -1420,6 +1433,8 @@ class Simulation:
         self._root_ctrl = d.ctrl[a0:a0 + 6]
         rq, rd = int(h.root_qpos[0]), self._rd
         self._root_qpos, self._root_qvel = d.qpos[rq:rq + 7], d.qvel[rd:rd + 6]
+        self._root_now = ((self._root_qpos[:3], self._root_qpos[3:]), (self._root_qvel[:3], self._root_qvel[3:]))
+        self._model_root_rows = ((self.eps[nj], self.eps[nj + 1]), (self.deps[nj], self.deps[nj + 1]))
         self._root_force = d.qfrc_applied[rd:rd + 6]
         self._root_actuator = d.qfrc_actuator[rd:rd + 6]
         self._mq_root = self._mq[rd:rd + 6]
