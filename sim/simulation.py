@@ -839,6 +839,11 @@ class Simulation:
         ``model``: the reference model's (errors, rates, accelerations) for every row, or None while
         it is the capture itself.
         """
+        if strength == 0.0 and self._root_strength == 0.0 and self.release.released:
+            # Let go, its gains already zero and its force cleared: the actuator pulls with nothing, and a
+            # released figure is measured against the capture's path, not against these targets. They are
+            # set again on the step the hand comes back (the rows they feed MRAC do not adapt below 0.5).
+            return
         t, g = self.targets, self.gains
         tracking = model is None
         pos = self._mocap_pos
