@@ -1313,7 +1313,7 @@ class Simulation:
             if self._joints_zero and not self._knocked and np.abs(state[nj:]).max() < MODEL_SNAP:
                 state[nj:] = 0.0
                 self._model_zero = True
-        if self._knocked:
+        if self._knocked and self._yield >= 0.5:  # weaker, the root is seeded where the figure is (below)
             # Carry on from where the knock left the figure: the root's position offset stays, its
             # heading returns, and once the root holds again the offset drifts back onto the capture's
             # path no faster than RETURN_SPEED. The height settles onto whatever ground the figure
