@@ -29,6 +29,7 @@ __all__ = [
     "ensure_pose",
     "evaluated_fcurves",
     "iter_fcurves",
+    "key_extremes",
     "new_baked_action",
     "push_active_action_down",
     "replace_channels",
@@ -356,18 +357,36 @@ def add_strip(
 EXTEND_MARGIN = 10000  # frames a strip reaches past its keys when its F-curves extrapolate (whole frames)
 
 
-def keyed_range(action: bpy.types.Action, slot) -> tuple[float, float]:
-    """First and last key of the F-curves ``slot`` plays (all of them on legacy Blender), exactly."""
-    fcurves = evaluated_fcurves(action, slot) if _is_slotted(action) else list(action.fcurves)
-    if fcurves is None:
-        fcurves = iter_fcurves(action)
-    lo, hi = np.inf, -np.inf
+def key_extremes(fcurves, lo: float = np.inf, hi: float = -np.inf) -> tuple[float, float]:
+    """The earliest and latest key frame over ``fcurves`` and the ``lo``, ``hi`` given, exactly.
+
+    Args:
+        fcurves: F-curves, any number (those without keys count for nothing).
+        lo: the earliest key frame already known (of F-curves read elsewhere), or inf.
+        hi: the latest one, or -inf.
+
+    Returns:
+        ``(lo, hi)``, still ``(inf, -inf)`` with no key anywhere.
+    """
     for fc in fcurves:
         n = len(fc.keyframe_points)
         if n:
             co = np.empty(2 * n, dtype=np.float32)
             fc.keyframe_points.foreach_get("co", co)
             lo, hi = min(lo, float(co[0::2].min())), max(hi, float(co[0::2].max()))
+    return lo, hi
+
+
+def keyed_range(action: bpy.types.Action, slot, extremes: tuple[float, float] | None = None) -> tuple[float, float]:
+    """First and last key of the F-curves ``slot`` plays (all of them on legacy Blender), exactly.
+
+    ``extremes``: ``key_extremes`` over exactly those F-curves when the caller has read their keys already
+    (the F-curve sampler has), so they are not read again.
+    """
+    if extremes is None:
+        fcurves = evaluated_fcurves(action, slot) if _is_slotted(action) else list(action.fcurves)
+        extremes = key_extremes(iter_fcurves(action) if fcurves is None else fcurves)
+    lo, hi = extremes
     if not np.isfinite(lo):
         lo, hi = (float(v) for v in action.frame_range)
     return lo, max(hi, lo + 1.0)
@@ -400,7 +419,7 @@ def fit_strip(strip: bpy.types.NlaStrip, lo: float, hi: float) -> None:
 
 
 def push_active_action_down(
-    obj: bpy.types.ID, track_name: str
+    obj: bpy.types.ID, track_name: str, extremes: tuple[str, float, float] | None = None
 ) -> bpy.types.NlaTrack | None:
     """Move ``obj``'s active action onto a new NLA track; return the track.
 
@@ -414,6 +433,9 @@ def push_active_action_down(
     slot (Blender's pick at ``strips.new`` may be another slot's range), from a
     fractional first key on, and where its F-curves extrapolate or are
     modified, ``EXTEND_MARGIN`` frames beyond the keys so that shows too.
+
+    ``extremes``: ``(action name, earliest key, latest key)`` over the F-curves the active action plays for
+    ``obj``, read when it was sampled; used only while that action is still the active one.
     """
     ad = obj.animation_data
     if ad is None or ad.action is None:
@@ -424,7 +446,8 @@ def push_active_action_down(
     action = ad.action
     had_tracks = len(ad.nla_tracks) > 0
     slot = action_slot_for(action, obj)  # prefers ad.action_slot, so read it before clearing
-    lo, hi = keyed_range(action, slot)
+    known = extremes[1:] if extremes is not None and extremes[0] == action.name_full else None
+    lo, hi = keyed_range(action, slot, known)
     if _extrapolates(action, slot):
         lo, hi = float(np.floor(lo)) - EXTEND_MARGIN, float(np.ceil(hi)) + EXTEND_MARGIN
     track = ad.nla_tracks.new()

@@ -191,10 +191,11 @@ def keyed_only(obj, channels: list[action_io.Channel]) -> list[action_io.Channel
     return [ch for ch in channels if ch.data_path in paths or ch.data_path == own]
 
 
-def install_result(obj, action, start: float, notes: list | None = None):
-    """Put ``action`` on a new "Stunt Double" track above the capture (pushing the active action down)."""
+def install_result(obj, action, start: float, notes: list | None = None, action_keys: tuple | None = None):
+    """Put ``action`` on a new "Stunt Double" track above the capture (pushing the active action down;
+    ``action_keys``: its key extremes as sampled, ``RigSamples.action_keys``)."""
     ad = obj.animation_data or obj.animation_data_create()
-    capture = tracks.push_capture(obj)
+    capture = tracks.push_capture(obj, action_keys)
     track = tracks.new_track_above(obj, capture, TRACK_NAME)
     strip = action_io.add_strip(track, action, obj, int(start), "Stunt Double")
     return ad, track, strip
@@ -211,7 +212,7 @@ def write_bake(obj, rig: RigSamples, frames: np.ndarray, channels: list[action_i
     remove_result(obj, notes)
     action = action_io.new_baked_action(obj, f"{obj.name}_StuntDouble", frames, channels)
     bake_record.write(action, metadata)
-    _, track, strip = install_result(obj, action, frames[0], notes)
+    _, track, strip = install_result(obj, action, frames[0], notes, rig.action_keys)
     strip.blend_type = "REPLACE"
     strip.use_auto_blend = False
     if held:

@@ -35,6 +35,9 @@ class PoseTrack:
     pose_matrices: np.ndarray    # (F, nb, 4, 4) armature space (may be a bones-major view)
     pose_euler: np.ndarray       # (F, nb, 3)
     pose_quat: np.ndarray        # (F, nb, 4)
+    # (name, earliest key, latest key) of the active action over the F-curves it plays (action_io.key_extremes),
+    # from the keys read here; None when an NLA strip plays the capture
+    action_keys: tuple | None = None
 
 
 @dataclass
@@ -58,7 +61,14 @@ def sample(scene, obj, bones, parents, rest_local: np.ndarray, frames: np.ndarra
     _check_bones(bones, pose_bones)
     fcurves, times = _evaluated_source(obj, frames.astype(np.float64))
     index = {b.name: i for i, b in enumerate(bones)}
-    curves = _read_keys(fcurves, index)
+    unread: list = []
+    curves = _read_keys(fcurves, index, unread)
+    action = obj.animation_data.action
+    action_keys = None
+    if action is not None:  # the bake pushes it down onto a strip fitted to these keys
+        x = curves.co[:, 0] if curves is not None else np.zeros(0, dtype=np.float32)
+        lo, hi = (float(x.min()), float(x.max())) if len(x) else (np.inf, -np.inf)
+        action_keys = (action.name_full, *action_io.key_extremes(unread, lo, hi))
     channels = _static_channels(obj, [b.name for b in bones], len(frames))
     _apply_curves(channels, curves, times)
     pose = pose_matrices(rest_local, parents, tuple(pb.rotation_mode for pb in pose_bones),
@@ -66,7 +76,7 @@ def sample(scene, obj, bones, parents, rest_local: np.ndarray, frames: np.ndarra
     objm = np.repeat(np.array(obj.matrix_basis, dtype=np.float64)[None], len(frames), axis=0)
     return PoseTrack(object_matrices=objm, pose_matrices=pose.transpose(1, 0, 2, 3),  # a view: no copy
                      pose_euler=np.ascontiguousarray(channels.euler.transpose(1, 0, 2)),
-                     pose_quat=np.ascontiguousarray(channels.quaternion.transpose(1, 0, 2)))
+                     pose_quat=np.ascontiguousarray(channels.quaternion.transpose(1, 0, 2)), action_keys=action_keys)
 
 
 def _check_object(scene, obj) -> None:
@@ -157,14 +167,17 @@ def _interpolation_codes(keys, raw: np.ndarray) -> np.ndarray:
     return lookup[raw]
 
 
-def _read_keys(fcurves, index: dict[str, int]) -> _Curves | None:
-    """Key frames and values of the curves Blender plays on pose-bone channels (interpolation only on demand)."""
+def _read_keys(fcurves, index: dict[str, int], unread: list) -> _Curves | None:
+    """Key frames and values of the curves Blender plays on pose-bone channels (interpolation only on demand);
+    the F-curves whose keys are not read go on ``unread``."""
     picked = []
     for fc in fcurves:
         if fc.mute or not fc.is_valid or (fc.group is not None and fc.group.mute):
+            unread.append(fc)
             continue  # Blender skips these too
         path = fc.data_path
         if path.startswith(IGNORED_PATH_PREFIX):
+            unread.append(fc)
             continue
         match = _POSE_PATH.match(path)
         if match is None:
@@ -175,6 +188,7 @@ def _read_keys(fcurves, index: dict[str, int]) -> _Curves | None:
         bone = index.get(re.sub(r"\\(.)", r"\1", match.group(1)))
         channel = match.group(2)
         if len(keys) == 0 or bone is None or not 0 <= fc.array_index < CHANNEL_SIZES[channel]:
+            unread.append(fc)
             continue  # evaluates to nothing: no keys, or a path Blender cannot resolve
         picked.append((fc, keys, bone, channel))
     if not picked:

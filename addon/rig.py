@@ -39,6 +39,7 @@ class RigSamples:
     controls: object = None             # control_rig.ControlMap when the bake goes onto a control rig's controls
     notes: tuple = ()                   # importer pitfalls noticed (import_checks), for the run summary
     treadmill: np.ndarray | None = None  # (3,) m/s: an in-place loop, simulated travelling (sim/treadmill.py)
+    action_keys: tuple | None = None    # the active action's key extremes as sampled (fast_sample.PoseTrack)
 
     def in_place(self, frames: np.ndarray, heads: np.ndarray) -> np.ndarray:
         """Simulated heads (F, n, 3) at ``frames`` as the bake plays them: an in-place loop shifted back."""
@@ -162,7 +163,7 @@ def sample_rig(scene, obj, frame_start: int, frame_end: int, method: str = "auto
         pose_euler=track.pose_euler, pose_quat=track.pose_quat,
         sim_bones=keep, skeleton=skeleton, world_rot=world_rot,
         world_heads=world_heads, frame_start=int(frame_start), frame_end=int(frame_end), scale=scale,
-        sampler=sampler, controls=control_rig.find(obj, sub_names),
+        sampler=sampler, controls=control_rig.find(obj, sub_names), action_keys=track.action_keys,
     )
     try:
         _, animation_end = animation_range(obj)

@@ -147,16 +147,17 @@ def remove_result(obj, notes: list | None = None) -> bool:
     return remove(obj, "result", notes) or handed_off
 
 
-def push_capture(obj):
+def push_capture(obj, action_keys: tuple | None = None):
     """Move the active action onto a strip (recorded as the capture) and return the track the result goes
-    above: that one, or the track of an earlier push-down when there is no active action. None without either."""
+    above: that one, or the track of an earlier push-down when there is no active action. None without either.
+    ``action_keys``: the action's key extremes as sampled (``action_io.push_active_action_down``)."""
     ad = obj.animation_data
     if ad.action is None:
         return find_track(obj, "capture")
     action = ad.action
     settings = {"blend_type": ad.action_blend_type, "extrapolation": ad.action_extrapolation,
                 "influence": float(ad.action_influence)}
-    track = action_io.push_active_action_down(obj, NAMES["capture"])
+    track = action_io.push_active_action_down(obj, NAMES["capture"], action_keys)
     claim(obj, "capture", action, track.strips[0], **settings)
     obj.stunt_double.moved_action = True
     return track

@@ -191,6 +191,37 @@ def test_keyed_rig_matches_frame_set(keyed_rig, addon, mode):
     print(f"{mode}: largest matrix difference {worst:.2e}")
 
 
+def test_action_keys_are_keyed_range(keyed_rig, addon):
+    """The key extremes the sampler hands the bake are what keyed_range reads from the action itself, counting
+    the F-curves it does not sample (muted, in a muted group, our own settings) and their keys
+    outside the range."""
+    rig, aio = addon.addon.rig, addon.addon.action_io
+    scene, obj = keyed_rig("XYZ")
+    action = obj.animation_data.action
+    slot = aio.action_slot_for(action, obj)
+    fcurves = aio.evaluated_fcurves(action, slot)
+    muted = next(fc for fc in fcurves if fc.data_path.endswith("rotation_euler"))
+    muted.keyframe_points.insert(-40.5, 0.1)
+    muted.mute = True
+    grouped = next(fc for fc in fcurves if fc.group is not None and fc.group.name == "leg")
+    grouped.keyframe_points.insert(80.25, 0.2)
+    grouped.group.mute = True
+    obj.stunt_double.body_mass = 70.0
+    obj.stunt_double.keyframe_insert("body_mass", frame=-55.0)
+    fast = rig.sample_rig(scene, obj, -3, 36, method="fcurves")
+    assert fast.action_keys is not None and fast.action_keys[0] == action.name_full
+    expected = aio.keyed_range(action, slot)
+    assert aio.keyed_range(action, slot, fast.action_keys[1:]) == expected
+    assert expected[0] == -55.0 and expected[1] == 80.25
+    # Without our setting's far key the muted curve's decides: the comparison can tell.
+    setting = next(fc for fc in aio.evaluated_fcurves(action, slot) if fc.data_path == "stunt_double.body_mass")
+    setting.keyframe_points.remove(setting.keyframe_points[0])
+    again = rig.sample_rig(scene, obj, -3, 36, method="fcurves").action_keys
+    assert again[1:] == (-40.5, 80.25) == aio.keyed_range(action, slot)
+    # A capture on a strip has no active action: nothing to hand over; stepping the scene reads none either.
+    assert rig.sample_rig(scene, obj, -3, 36, method="frame_set").action_keys is None
+
+
 def test_keyed_rig_on_a_pushed_down_strip(keyed_rig, addon):
     rig, figure = addon.addon.rig, addon.addon.figure
     scene, obj = keyed_rig("XYZ")
