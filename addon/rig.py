@@ -9,6 +9,7 @@ from ..sim import segments, treadmill
 from ..sim.anthropometry import HEAD_TOP
 from ..sim.body_parts import recognise
 from ..sim.errors import InvalidRange, InvalidReference, InvalidSkeleton
+from ..sim.humanoid import figure_height
 from ..sim.skeleton import Skeleton
 from . import body_bones, control_rig, fast_sample, import_checks, scene_state
 
@@ -151,9 +152,13 @@ def sample_rig(scene, obj, frame_start: int, frame_end: int, method: str = "auto
     sub_names = tuple(names[i] for i in kept)
     heads = rest_world[:, :3, 3]
     bone_tails = np.einsum("nij,nj->ni", rest_world, np.array([[0.0, bones[i].length, 0.0, 1.0] for i in kept]))[:, :3]
+    # What each bone is and how tall the figure stands, once: the segment ends, the notes and the loop check
+    # all ask (the captured first frame, before any treadmill shift).
+    parts = recognise(sub_names, np.array(body_parents, dtype=int), world_heads[0])
+    height = figure_height(world_heads) + HEAD_TOP
     skeleton = Skeleton(
         names=sub_names, parents=np.array(body_parents, dtype=int), heads=heads,
-        tails=_segment_ends(sub_names, np.array(body_parents, dtype=int), heads, bone_tails, world_heads),
+        tails=segments.segment_ends(heads, np.array(body_parents, dtype=int), bone_tails, parts, height),
         rest_rotations=rest_world[:, :3, :3] / scale,
     )
     samples = RigSamples(
@@ -169,10 +174,9 @@ def sample_rig(scene, obj, frame_start: int, frame_end: int, method: str = "auto
         _, animation_end = animation_range(obj)
     except (InvalidReference, AttributeError):  # no animation: the range check refuses elsewhere, in its words
         animation_end = None
-    samples.notes = import_checks.notes(scene, obj, samples, animation_end)
+    samples.notes = import_checks.notes(scene, obj, samples, animation_end, parts, height)
     if in_place_loops:
-        belt = treadmill.belt_velocity(recognise(sub_names, skeleton.parents, world_heads[0]), world_heads,
-                                       samples.fps)
+        belt = treadmill.belt_velocity(parts, world_heads, samples.fps)
         if belt is not None:
             samples.treadmill = belt
             samples.world_heads = treadmill.shift(world_heads, frames, frame_start, samples.fps, belt)
@@ -213,11 +217,3 @@ def _sample_by_frame_set(scene, obj, names: tuple[str, ...], frames: np.ndarray)
             obj.pose.bones.foreach_get("rotation_quaternion", buf4)
             qua[i] = buf4.reshape(-1, 4)[order]
     return fast_sample.PoseTrack(object_matrices=objm, pose_matrices=pose, pose_euler=eul, pose_quat=qua)
-
-
-def _segment_ends(names: tuple[str, ...], parents: np.ndarray, heads: np.ndarray, bone_tails: np.ndarray,
-                  world_heads: np.ndarray) -> np.ndarray:
-    """Segment ends from the joints (``sim.segments``), whatever tails the importer gave the bones."""
-    parts = recognise(names, parents, world_heads[0])
-    height = float(np.max(np.ptp(world_heads, axis=1))) + HEAD_TOP  # as humanoid.figure_height
-    return segments.segment_ends(heads, parents, bone_tails, parts, height)

@@ -85,3 +85,27 @@ def test_the_shared_clips_imported_right_get_no_notes(empty_file, shared_data, a
     obj = import_bvh(shared_data / "bvh/cmu_cgspeed_motionbuilder/02_01.bvh")
     assert bpy.ops.stunt_double.simulate_range(frame_start=2, frame_end=120) == {"FINISHED"}
     assert notes(obj) == []
+
+
+@pytest.mark.parametrize("tilt", [0.0, 90.0])
+def test_one_recognition_serves_the_notes_and_the_segments(empty_file, tmp_path, addon, tilt):
+    """The sampler recognises the bones and measures the figure once; notes and segment ends are what
+    recognising and measuring anew, as each once did on its own, gives (a tilted capture: notes to compare)."""
+    import numpy as np
+    sim = addon.sim
+    rig, import_checks = addon.addon.rig, addon.addon.import_checks
+    obj = import_bvh(write_clip(tmp_path, motion="run"), 1.0)
+    obj.rotation_euler = (math.radians(tilt), 0.0, 0.0)
+    scene = bpy.context.scene
+    samples = rig.sample_rig(scene, obj, 2, 40)
+    sk = samples.skeleton
+    parts = sim.body_parts.recognise(sk.names, sk.parents, samples.world_heads[0])
+    height = float(np.max(np.ptp(samples.world_heads, axis=1))) + sim.anthropometry.HEAD_TOP
+    _, animation_end = rig.animation_range(obj)
+    assert samples.notes == import_checks.notes(scene, obj, samples, animation_end, parts, height)
+    assert bool(samples.notes) == bool(tilt)
+    rest_world = samples.object_matrices[0] @ samples.rest_local[samples.sim_bones]
+    lengths = [obj.data.bones[samples.bone_names[b]].length for b in samples.sim_bones]
+    bone_tails = np.einsum("nij,nj->ni", rest_world, [[0.0, v, 0.0, 1.0] for v in lengths])[:, :3]
+    tails = sim.segments.segment_ends(rest_world[:, :3, 3], sk.parents, bone_tails, parts, height)
+    np.testing.assert_array_equal(sk.tails, tails)
