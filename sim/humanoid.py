@@ -76,6 +76,8 @@ class Humanoid:
     control_dt: float
     floor_mocap: int = -1         # the floor's mocap body when it follows the capture's stance height
     stance: CaptureStance | None = None  # where the captured feet stand, per control step
+    # (K+1, n-1, 4) the input's joint_quats measured from joint_zero, as the ball joints read them
+    zeroed_joint_quats: np.ndarray | None = None
 
     @property
     def total_mass(self) -> float:
@@ -150,6 +152,7 @@ class CharacterModelInput:
     friction: float = 1.0
     part_overrides: dict | None = None
     limb_collisions: str = "NONE"   # self-collision pairs: NONE, LEGS or LIMBS
+    height: float | None = None     # figure_height(world_heads) + the head's top, m, when the caller has it
 
 
 def new_spec(control_dt: float, substeps: int) -> mujoco.MjSpec:
@@ -285,7 +288,7 @@ def _add_character(spec: mujoco.MjSpec, inp: CharacterModelInput, prefix: str, b
     n = len(skeleton)
     if n < 2:
         raise InvalidSkeleton("a humanoid needs at least two simulated bones below its root")
-    height = figure_height(world_heads) + anth.HEAD_TOP
+    height = figure_height(world_heads) + anth.HEAD_TOP if inp.height is None else inp.height
     scale = height / anth.REFERENCE_HEIGHT
     parts = recognise(skeleton.names, skeleton.parents, world_heads[0])
     groups = bone_groups(parts, skeleton.names, inp.part_overrides)
@@ -427,6 +430,7 @@ def _resolve(model: mujoco.MjModel, spec: mujoco.MjSpec, p: _Pending, floor_z: f
         foot_geoms=np.array([oid(mujoco.mjtObj.mjOBJ_GEOM, g) for g in p.foot_geoms], dtype=int),
         floor_geom=floor, floor_height=floor_z, figure_height=p.height, substeps=substeps, control_dt=control_dt,
         floor_mocap=int(model.body_mocapid[floor_body]) if floor_body >= 0 else -1, stance=stance,
+        zeroed_joint_quats=p.joint_quats,
     )
 
 

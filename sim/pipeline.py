@@ -202,17 +202,19 @@ def prepare_scene(characters: list[CharacterInput], frame_start: float, frame_en
         else:
             ref = ch.targets.reference
             ch = replace(ch, schedule=_scaled_schedule(ch.schedule, ref.steps, ch.settings, ch.targets))
-        check_height(figure_height(ref.world_heads) + HEAD_TOP)
+        height = figure_height(ref.world_heads) + HEAD_TOP
+        check_height(height)
         refs.append(ref)
         chars.append(ch)
         inputs.append(CharacterModelInput(ch.skeleton, ref.world_rot, ref.world_heads, ref.joint_quats,
                                           np.concatenate([ref.root_pos, ref.root_quat], axis=1),
                                           ch.settings.body_mass, ch.settings.friction,
-                                          dict(ch.settings.part_overrides), ch.settings.limb_collisions))
+                                          dict(ch.settings.part_overrides), ch.settings.limb_collisions, height))
     humanoids, world = build_scene(inputs, colliders, control_dt=first.control_dt, substeps=first.substeps,
                                    ground=ground)
     data = mujoco.MjData(humanoids[0].model)
-    sims = [Simulation(h, ref.with_joint_zero(h.joint_zero), ch.settings, ch.schedule, tuple(ch.impulses), data=data)
+    # The build measured the joints from their zero already: the same product, not taken twice.
+    sims = [Simulation(h, ref.with_joint_zero(h.joint_zero, h.zeroed_joint_quats), ch.settings, ch.schedule, tuple(ch.impulses), data=data)
             for h, ref, ch in zip(humanoids, refs, chars)]
     movers = Movers(world, humanoids[0].model, frame_start, characters[0].fps, first.control_dt, refs[0].steps,
                     extra=sims[0].settle_limit)

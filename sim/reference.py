@@ -94,16 +94,22 @@ class Reference:
         """
         return np.concatenate([self.root_linvel[k], self.root_angvel[k], self.joint_angvel[k].ravel()])
 
-    def with_joint_zero(self, zero: np.ndarray) -> Reference:
+    def with_joint_zero(self, zero: np.ndarray, zeroed: np.ndarray | None = None) -> Reference:
         """The same motion with joint rotations measured from ``zero`` instead of the rest pose.
 
         Args:
             zero: (n-1, 4) each ball joint's zero rotation, relative to its rest frame, w first.
+            zeroed: ``conj(zero) * joint_quats`` when the caller has the product already (the model's build
+                takes it: ``Humanoid.zeroed_joint_quats``); taken here otherwise.
 
         Returns:
             A copy whose ``joint_quats`` are ``conj(zero) * joint_quats`` (velocities unchanged).
         """
-        return replace(self, joint_quats=quat.mul(quat.conj(zero)[None], self.joint_quats))
+        if zeroed is None:
+            zeroed = quat.mul(quat.conj(zero)[None], self.joint_quats)
+        elif zeroed.shape != self.joint_quats.shape:
+            raise ValueError(f"zeroed joint rotations of shape {zeroed.shape}, expected {self.joint_quats.shape}")
+        return replace(self, joint_quats=zeroed)
 
     @classmethod
     def from_samples(cls, skeleton: Skeleton, frames: np.ndarray, fps: float, world_rot: np.ndarray,

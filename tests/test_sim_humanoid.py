@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from sim_fixtures import (NAMINGS, Y_UP_TO_Z_UP, capture_from_clip, clip_capture, errors, humanoid,
-                          kinematic_replay_error, prepare, set_reference_pose, sim, synth_bvh)
+                          kinematic_replay_error, prepare, reference, set_reference_pose, sim, synth_bvh)
 
 # de Leva (1996) male segment masses, percent of body mass (per side for the limbs).
 DE_LEVA = {
@@ -299,3 +299,21 @@ def _check_soles_along(m, rows, feet, bodies):
     np.testing.assert_array_equal(sim.stance.geom_bottoms_along(m, rows, feet), sole)
     empty = sim.stance.soles_along(m, rows, np.zeros(0, dtype=int), bodies)
     assert empty[0].shape == (40, 0) and empty[1].shape == (40, 0, 2)
+
+
+def test_the_build_hands_over_its_zeroed_joints_and_height(walk_sim):
+    """prepare takes the build's own product ``conj(zero) * joint_quats`` and the height it measured: bit for bit
+    what the reference re-zeroed anew and a build measuring its own height give."""
+    cap = clip_capture("walk", "unity")
+    s = walk_sim
+    base = reference.Reference.from_samples(*cap.args(), dt=s.h.control_dt)
+    anew = base.with_joint_zero(s.h.joint_zero)
+    np.testing.assert_array_equal(s.ref.joint_quats, anew.joint_quats)
+    np.testing.assert_array_equal(s.h.zeroed_joint_quats, anew.joint_quats)
+    with pytest.raises(ValueError):
+        base.with_joint_zero(s.h.joint_zero, anew.joint_quats[1:])
+    inp = humanoid.CharacterModelInput(cap.skeleton, base.world_rot, base.world_heads, base.joint_quats,
+                                       np.concatenate([base.root_pos, base.root_quat], axis=1))
+    measured = humanoid.build_scene([inp], control_dt=s.h.control_dt, substeps=s.h.substeps)[0][0]
+    assert measured.figure_height == s.h.figure_height
+    assert measured.to_xml() == s.h.to_xml()
