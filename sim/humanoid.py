@@ -308,17 +308,22 @@ def _add_character(spec: mujoco.MjSpec, inp: CharacterModelInput, prefix: str, b
     bodies: list = []
     torque_limits = np.zeros(n - 1)
     foot_geom_names: list[str] = []
+    placements = []  # each body's position and rotation in its parent's frame
     for i in range(n):
         p = int(skeleton.parents[i])
         if p < 0:
             # The free joint's zero is the capture's first frame, so an export opens in pose.
-            pos, rot = root_qpos[0, :3], quat.to_matrix(root_qpos[0, 3:])
-            parent_body = spec.worldbody
+            placements.append((root_qpos[0, :3], quat.to_matrix(root_qpos[0, 3:])))
         else:
-            pos = rest[p].T @ (skeleton.heads[i] - skeleton.heads[p])
-            rot = rest[p].T @ rest[i] @ quat.to_matrix(center[i - 1])
-            parent_body = bodies[p]
-        body = parent_body.add_body(name=_body_name(prefix + skeleton.names[i]), pos=pos, quat=quat.from_matrix(rot))
+            placements.append((rest[p].T @ (skeleton.heads[i] - skeleton.heads[p]),
+                               rest[p].T @ rest[i] @ quat.to_matrix(center[i - 1])))
+    # One conversion for every body (row by row the same numbers as one call per body).
+    body_quats = quat.from_matrix(np.stack([rot for _, rot in placements]))
+    for i in range(n):
+        p = int(skeleton.parents[i])
+        parent_body = spec.worldbody if p < 0 else bodies[p]
+        body = parent_body.add_body(name=_body_name(prefix + skeleton.names[i]), pos=placements[i][0],
+                                    quat=body_quats[i])
         bodies.append(body)
         part = parts[i]
         seg = anth.SEGMENTS[part.segment]

@@ -61,6 +61,19 @@ def test_from_matrix_keeps_leading_shape():
     assert quat.from_matrix(m).shape == (2, 3, 4, 4)
 
 
+def test_from_matrix_rows_are_one_matrix_each():
+    """A stack of matrices converts row by row to the very bits each matrix gives alone (the model's build
+    converts every body's rotation in one call): every Shepperd branch, exact rotations and float noise."""
+    m = quat.to_matrix(random_quats(300))
+    m[:40] = [axis_angle_matrix(a, t) for a in ((1, 0, 0), (0, 1, 0), (0, 0, 1), (1, -1, 1))
+              for t in np.linspace(0.0, np.pi, 10)]
+    m[40:] += RNG.normal(scale=1e-7, size=m[40:].shape)
+    together = quat.from_matrix(m)
+    alone = np.stack([quat.from_matrix(x) for x in m])
+    assert np.array_equal(together.view(np.int64), alone.view(np.int64))
+    assert len({int(np.argmax([np.trace(x), *np.diag(x)])) for x in m}) == 4  # every branch taken
+
+
 def test_mul_is_matrix_product_and_conj_is_inverse():
     a, b = random_quats(200), random_quats(200)
     np.testing.assert_allclose(quat.to_matrix(quat.mul(a, b)), quat.to_matrix(a) @ quat.to_matrix(b), atol=1e-12)
