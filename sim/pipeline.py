@@ -214,7 +214,8 @@ def prepare_scene(characters: list[CharacterInput], frame_start: float, frame_en
                                    ground=ground)
     data = mujoco.MjData(humanoids[0].model)
     # The build measured the joints from their zero already: the same product, not taken twice.
-    sims = [Simulation(h, ref.with_joint_zero(h.joint_zero, h.zeroed_joint_quats), ch.settings, ch.schedule, tuple(ch.impulses), data=data)
+    sims = [Simulation(h, ref.with_joint_zero(h.joint_zero, h.zeroed_joint_quats), ch.settings, ch.schedule,
+                       tuple(ch.impulses), data=data)
             for h, ref, ch in zip(humanoids, refs, chars)]
     movers = Movers(world, humanoids[0].model, frame_start, characters[0].fps, first.control_dt, refs[0].steps,
                     extra=sims[0].settle_limit)
