@@ -155,7 +155,7 @@ class Reference:
         # Bone rotations relative to rest, within the parent.
         rest = skeleton.rest_rotations
         parents = skeleton.parents[1:]
-        rest_rel = np.einsum("nji,njk->nik", rest[parents], rest[1:])
+        rest_rel = transpose_times(rest[parents], rest[1:])
         local = transpose_times(rest_rel[None], transpose_times(world_rot[:, parents], world_rot[:, 1:]))
         q_joint = quat.continuous(quat.from_matrix(local))
         q_world = quat.from_matrix(world_rot)  # every bone's, once: the root's track and the glitch checks
