@@ -44,6 +44,7 @@ from .reference import Reference
 from .release import REACQUIRE_DRIFT, REACQUIRE_FACTOR, REACQUIRE_HEIGHT, REACQUIRE_TILT, ReleaseThresholds, RootRelease
 from .schedule import Impulse, StrengthSchedule
 from .settings import SimSettings
+from .spans import consecutive
 from .stance import geom_bottoms, outside_support
 
 ADAPT_EVERY = 4  # control steps per adaptation update: the estimates move far slower than 100 Hz
@@ -248,6 +249,8 @@ class Simulation:
         self._nj = nj
         self._model_state = np.zeros((nj + 2, 2, 3))
         self.eps, self.deps = self._model_state[:, 0], self._model_state[:, 1]
+        # The root's rows, (position, rotation) of eps and of deps: seeded every step of a released figure.
+        self._model_root_rows = ((self.eps[nj], self.eps[nj + 1]), (self.deps[nj], self.deps[nj + 1]))
         self._model_step = mrac.transition(self.gains.omega_all, reference.dt)
         # Held over interval k, the model is read at its middle: error, rate and acceleration at dt / 2.
         self._model_mid = mrac.transition(self.gains.omega_all, 0.5 * reference.dt, acceleration=True)
@@ -533,7 +536,7 @@ class Simulation:
             self.deps[:nj][rows] = w_now[rows] - r.joint_angvel[k][rows]
             self._joints_zero = False
         if root:
-            # Every step of a released figure: through views bound once (``_bind_views``).
+            # Every step of a released figure: through views bound once.
             (e_pos, e_rot), (de_pos, de_rot) = self._model_root_rows
             (pos, rot), (lin, ang) = self._root_now
             np.subtract(pos, r.root_pos[k], e_pos)
@@ -1367,17 +1370,16 @@ class Simulation:
         self._d_qvel, self._d_bias = d.qvel, d.qfrc_bias
         self._qvel_err = np.zeros(m.nv)
         ids = h.body_ids
-        if np.array_equal(ids, ids[0] + np.arange(len(ids))):
-            xpos_v, xquat_v = d.xpos[int(ids[0]):int(ids[0]) + len(ids)], d.xquat[int(ids[0]):int(ids[0]) + len(ids)]
+        bodies = consecutive(ids)
+        if bodies is not None:
+            xpos_v, xquat_v = d.xpos[bodies], d.xquat[bodies]
             self._body_xpos, self._body_xquat = (lambda: xpos_v), (lambda: xquat_v)
         else:
             self._body_xpos, self._body_xquat = (lambda: d.xpos[ids]), (lambda: d.xquat[ids])
-        contiguous = nj > 0 and (np.array_equal(jqpos, h.joint_qpos[0, 0] + np.arange(4 * nj))
-                                 and np.array_equal(jdofs, jdofs[0] + np.arange(3 * nj))
-                                 and np.array_equal(h.joint_ids, h.joint_ids[0] + np.arange(nj)))
+        spans = consecutive(jqpos), consecutive(jdofs), consecutive(h.joint_ids)
         self._joint_slices = None
-        if contiguous:
-            q0, v0, j0 = int(h.joint_qpos[0, 0]), int(jdofs[0]), int(h.joint_ids[0])
+        if nj > 0 and None not in spans:
+            q0, v0, j0 = (span.start for span in spans)
             self._joint_slices = (q0, q0 + 4 * nj), (v0, v0 + 3 * nj)
             # Scratch state for mj_integratePos: a valid qpos everywhere, zero velocity but our joints'.
             self._int_qpos, self._int_qvel = m.qpos0.copy(), np.zeros(m.nv)
@@ -1439,7 +1441,6 @@ class Simulation:
         rq, rd = int(h.root_qpos[0]), self._rd
         self._root_qpos, self._root_qvel = d.qpos[rq:rq + 7], d.qvel[rd:rd + 6]
         self._root_now = ((self._root_qpos[:3], self._root_qpos[3:]), (self._root_qvel[:3], self._root_qvel[3:]))
-        self._model_root_rows = ((self.eps[nj], self.eps[nj + 1]), (self.deps[nj], self.deps[nj + 1]))
         self._root_force = d.qfrc_applied[rd:rd + 6]
         self._root_actuator = d.qfrc_actuator[rd:rd + 6]
         self._mq_root = self._mq[rd:rd + 6]
@@ -1892,8 +1893,7 @@ class SceneSimulation:
         for c in characters:
             props[c._v_span] = False
         dofs = np.flatnonzero(props)
-        self._prop_dofs = None if not len(dofs) else (
-            slice(int(dofs[0]), int(dofs[-1]) + 1) if dofs[-1] - dofs[0] + 1 == len(dofs) else dofs)
+        self._prop_dofs = None if not len(dofs) else consecutive(dofs) or dofs
         self.movers.drive(self.data, 0)
         mujoco.mj_forward(self.model, self.data)
         self.movers.record(self.data, 0)

@@ -18,6 +18,7 @@ from . import quat
 from .collision import FIXED_PRIORITY, world_bits
 from .engine import GEOM_SOLMIX
 from .errors import InvalidSetting
+from .spans import consecutive
 
 GROUNDS = ("CAPTURE", "ZERO", "NONE")
 ROLES = ("STATIC", "DYNAMIC", "KINEMATIC")
@@ -251,9 +252,7 @@ class Movers:
         # that each step's are one copy out of MuJoCo's arrays (a slice when the movers' bodies run in order).
         self._pos = np.zeros((steps + 1 + extra, len(self.names), 3))
         self._quat = np.zeros((steps + 1 + extra, len(self.names), 4))
-        ids = self._ids
-        in_order = len(ids) and (np.diff(ids) == 1).all()
-        self._bodies = slice(int(ids[0]), int(ids[-1]) + 1) if in_order else ids
+        self._bodies = consecutive(self._ids) or self._ids
         self.paths = {}
         for c in world.movers:
             if c.role != "KINEMATIC":
